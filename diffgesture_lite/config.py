@@ -1,0 +1,144 @@
+"""Model configuration: one dataclass and named presets.
+
+``ted_gesture`` and ``ted_expressive`` are the paper's models (Section B of the supplementary and
+the authors' code); ``tiny`` is the CPU-sized model the notebooks train. Every field has the
+paper's value unless a preset says otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+__all__ = ["ModelConfig", "preset", "PRESETS", "BACKBONES"]
+
+BACKBONES = ("transformer", "gru", "conv")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Everything needed to build a :class:`~diffgesture_lite.model.DiffGesture`.
+
+    Per-frame denoiser input (Section B): ``[x_t, beta_t, sin beta_t, cos beta_t, context]`` with
+    ``context = [seed poses (pose_dim), indicator (1), audio (32), text, speaker]``, so with audio
+    only ``dim_input = 2 * pose_dim + 3 + 1 + 32`` (90 for TED Gesture, 288 for TED Expressive).
+    """
+
+    name: str = "custom"
+    skeleton: str = "ted_gesture"
+    pose_dim: int = 27
+    n_poses: int = 34
+    n_pre_poses: int = 4
+    # context (Section C.1): any of the 8 audio / text / speaker combinations
+    use_audio: bool = True
+    use_text: bool = False
+    use_speaker: bool = False
+    audio_dim: int = 32          # Table 1 output channels
+    text_dim: int = 32
+    vocab_size: int = 40
+    speaker_dim: int = 16
+    n_speakers: int = 8
+    # denoiser (Section B, Table 3)
+    backbone: str = "transformer"
+    hidden: int = 256
+    depth: int = 8               # transformer blocks, arranged as two equal groups
+    heads: int = 8
+    mlp_ratio: float = 4.0
+    head_negative_slope: float = 0.01  # authors' code: LeakyReLU(True) -> slope 1.0 (linear head)
+    gru_layers: int = 4
+    # diffusion (DDPM) and classifier-free guidance
+    diffusion_steps: int = 500
+    beta_1: float = 1e-4
+    beta_T: float = 0.02
+    null_cond_prob: float = 0.1
+    guidance: float = 1.15
+
+    def __post_init__(self):
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"backbone must be one of {BACKBONES}, got {self.backbone!r}")
+        for f in ("pose_dim", "n_poses", "hidden", "depth", "heads", "diffusion_steps", "gru_layers"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"{f} must be >= 1, got {getattr(self, f)}")
+        if not 0 <= self.n_pre_poses < self.n_poses:
+            raise ValueError(f"n_pre_poses must be in [0, n_poses), got {self.n_pre_poses}")
+        if self.backbone == "transformer" and (self.depth % 2 or self.hidden % self.heads):
+            raise ValueError("transformer: depth must be even (two groups) and hidden divisible by heads, "
+                             f"got depth={self.depth}, hidden={self.hidden}, heads={self.heads}")
+        if not 0 < self.beta_1 < self.beta_T < 1:
+            raise ValueError(f"need 0 < beta_1 < beta_T < 1, got {self.beta_1}, {self.beta_T}")
+        if not 0 <= self.null_cond_prob < 1:
+            raise ValueError(f"null_cond_prob must be in [0, 1), got {self.null_cond_prob}")
+        if self.guidance < 0:
+            raise ValueError(f"guidance must be >= 0, got {self.guidance}")
+
+    @property
+    def context_dim(self) -> int:
+        """Seed poses + indicator + the enabled context features, per frame."""
+        return (self.pose_dim + 1 + self.audio_dim * self.use_audio + self.text_dim * self.use_text
+                + self.speaker_dim * self.use_speaker)
+
+    @property
+    def dim_input(self) -> int:
+        """x_t + time embedding (3) + context, per frame."""
+        return self.pose_dim + 3 + self.context_dim
+
+    @property
+    def context_code(self) -> str:
+        """Table 2's logits: audio, text, speaker as three 0/1 digits (``"100"`` is the paper's)."""
+        return f"{int(self.use_audio)}{int(self.use_text)}{int(self.use_speaker)}"
+
+    def replace(self, **changes) -> ModelConfig:
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ModelConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown ModelConfig fields {sorted(unknown)}")
+        return cls(**d)
+
+    def to_json(self, path: str | Path | None = None) -> str:
+        text = json.dumps(self.to_dict(), indent=2)
+        if path is not None:
+            Path(path).write_text(text)
+        return text
+
+    @classmethod
+    def from_json(cls, text_or_path: str | Path) -> ModelConfig:
+        p = Path(text_or_path)
+        text = p.read_text() if not str(text_or_path).lstrip().startswith("{") else str(text_or_path)
+        return cls.from_dict(json.loads(text))
+
+
+PRESETS: dict[str, ModelConfig] = {
+    # TED Gesture: 27-D poses, hidden 256 -> 6,457,271 parameters
+    "ted_gesture": ModelConfig(name="ted_gesture", skeleton="ted_gesture", pose_dim=27, hidden=256),
+    # TED Expressive: 126-D poses, hidden 512 -> 25,620,093 parameters
+    "ted_expressive": ModelConfig(name="ted_expressive", skeleton="ted_expressive", pose_dim=126,
+                                  hidden=512),
+    # tiny: see preset() for how and why it departs from the paper
+    "tiny": ModelConfig(name="tiny", skeleton="ted_gesture", pose_dim=27, hidden=64, depth=4, heads=4),
+}
+
+
+def preset(name: str, **overrides) -> ModelConfig:
+    """A named configuration: ``"ted_gesture"``, ``"ted_expressive"`` or ``"tiny"``.
+
+    ``tiny`` departs from the paper in exactly these ways, all to train on a laptop CPU in minutes:
+
+    * hidden size 64 instead of 256 (attention and MLP cost fall ~16x);
+    * 4 transformer blocks (2 + 2) instead of 8 (4 + 4);
+    * 4 attention heads instead of 8 (16 channels per head against the paper's 32).
+
+    Everything else is the paper's: the Table 1 audio encoder unchanged, 27-D TED Gesture poses,
+    34 frames with 4 seed poses, 500 diffusion steps with linear betas 1e-4..0.02, null-context
+    probability 0.1 and guidance 1.15. Keyword ``overrides`` replace fields (e.g. ``backbone="gru"``).
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+    return PRESETS[name].replace(**overrides) if overrides else PRESETS[name]

@@ -1,0 +1,150 @@
+"""The denoisers eps_theta(x_t, t, c): the Diffusion Audio-Gesture Transformer and Table 3's GRU
+and 1D-Conv alternatives. All three take the same inputs and give the same output::
+
+    x_t      (B, N, pose_dim)   noisy gestures
+    beta_t   (B,)               the variance of step t (the network sees beta_t, not t)
+    context  (B, N, ctx_dim)    [seed poses, indicator, audio feature, (text), (speaker)]
+    -> eps   (B, N, pose_dim)
+
+and build the per-frame input ``[x_t, beta_t, sin beta_t, cos beta_t, context]`` of width
+``dim_input`` the same way (:func:`denoiser_input`).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from timm.models.vision_transformer import Block
+from torch import nn
+
+from .config import ModelConfig
+
+__all__ = ["time_embedding", "denoiser_input", "GestureTransformer", "GRUDenoiser", "ConvDenoiser",
+           "build_denoiser"]
+
+
+def time_embedding(beta: torch.Tensor) -> torch.Tensor:
+    """[beta_t, sin(beta_t), cos(beta_t)] (Section B, after Luo & Hu 2021). (B,) -> (B, 3)."""
+    return torch.stack([beta, torch.sin(beta), torch.cos(beta)], dim=-1)
+
+
+def denoiser_input(x_t: torch.Tensor, beta: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+    """Concatenate per frame: (B, N, C), (B,), (B, N, D) -> (B, N, C + 3 + D)."""
+    B, N, _ = x_t.shape
+    temb = time_embedding(beta)[:, None, :].expand(B, N, 3)  # (B, N, 3), broadcast to every frame
+    return torch.cat([x_t, temb, context], dim=-1)
+
+
+def _head(hidden: int, pose_dim: int, slope: float) -> nn.Sequential:
+    """The 2-layer MLP to pose space (hidden -> hidden/2 -> pose_dim)."""
+    return nn.Sequential(nn.Linear(hidden, hidden // 2), nn.LeakyReLU(slope), nn.Linear(hidden // 2, pose_dim))
+
+
+class _Denoiser(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+
+    def _check(self, x_t, beta, context):
+        cfg = self.cfg
+        if x_t.ndim != 3 or x_t.shape[-1] != cfg.pose_dim:
+            raise ValueError(f"x_t must be (B, N, {cfg.pose_dim}), got {tuple(x_t.shape)}")
+        if beta.shape != x_t.shape[:1]:
+            raise ValueError(f"beta must be (B,) = ({x_t.shape[0]},), got {tuple(beta.shape)}")
+        if context.shape != (*x_t.shape[:2], cfg.context_dim):
+            raise ValueError(f"context must be (B, N, {cfg.context_dim}), got {tuple(context.shape)}")
+
+
+class GestureTransformer(_Denoiser):
+    """Diffusion Audio-Gesture Transformer (Section B).
+
+    Linear(dim_input, hidden) + learned positional embedding (N x hidden), then ``depth`` timm
+    ``Block``s (``heads`` heads, mlp_ratio 4, qkv_bias) in two equal groups, each followed by a
+    LayerNorm as in the authors' code, then a 2-layer MLP to pose_dim.
+
+    About the head's activation: the authors write ``nn.LeakyReLU(True)``, which sets the
+    *negative slope* to 1.0, so their head is two stacked linear maps. The paper calls it a
+    2-layer MLP, so we default to ``head_negative_slope = 0.01`` (a real nonlinearity, which is
+    what ``LeakyReLU(inplace=True)`` would have given); ``head_negative_slope=1.0`` reproduces the
+    authors' network exactly. The activation has no parameters, so the count is the same.
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__(cfg)
+        H = cfg.hidden
+        self.embed = nn.Linear(cfg.dim_input, H)
+        self.pos_embed = nn.Parameter(torch.zeros(1, cfg.n_poses, H))
+        nn.init.trunc_normal_(self.pos_embed, std=0.02)
+        half = cfg.depth // 2
+        self.blocks1 = nn.ModuleList(Block(H, cfg.heads, mlp_ratio=cfg.mlp_ratio, qkv_bias=True) for _ in range(half))
+        self.norm1 = nn.LayerNorm(H)
+        self.blocks2 = nn.ModuleList(Block(H, cfg.heads, mlp_ratio=cfg.mlp_ratio, qkv_bias=True) for _ in range(half))
+        self.norm2 = nn.LayerNorm(H)
+        self.head = _head(H, cfg.pose_dim, cfg.head_negative_slope)
+
+    def forward(self, x_t: torch.Tensor, beta: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """x_t (B, N, C), beta (B,), context (B, N, D) -> eps (B, N, C)."""
+        self._check(x_t, beta, context)
+        h = self.embed(denoiser_input(x_t, beta, context))  # (B, N, hidden)
+        h = h + self.pos_embed[:, : h.shape[1]]
+        for blk in self.blocks1:
+            h = blk(h)
+        h = self.norm1(h)
+        for blk in self.blocks2:
+            h = blk(h)
+        h = self.norm2(h)
+        return self.head(h)                                  # (B, N, C)
+
+
+class GRUDenoiser(_Denoiser):
+    """Table 3's GRU: a multi-layer bidirectional GRU over frames, as in Yoon et al. 2020.
+
+    The two directions' outputs are summed (as Yoon et al. do), then the same 2-layer MLP head.
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__(cfg)
+        self.gru = nn.GRU(cfg.dim_input, cfg.hidden, num_layers=cfg.gru_layers, batch_first=True,
+                          bidirectional=True)
+        self.head = _head(cfg.hidden, cfg.pose_dim, cfg.head_negative_slope)
+
+    def forward(self, x_t, beta, context):
+        self._check(x_t, beta, context)
+        out, _ = self.gru(denoiser_input(x_t, beta, context))  # (B, N, 2 * hidden)
+        H = self.cfg.hidden
+        return self.head(out[..., :H] + out[..., H:])          # (B, N, C)
+
+
+def _conv_block(cin: int, cout: int, k: int = 3, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv1d(cin, cout, k, stride=stride, padding=k // 2), nn.BatchNorm1d(cout), nn.ReLU())
+
+
+class ConvDenoiser(_Denoiser):
+    """Table 3's 1D-Conv network: Conv + BN + ReLU blocks that down-sample time twice
+    (34 -> 17 -> 9) and up-sample back with skip connections (a small 1-D U-Net)."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__(cfg)
+        H = cfg.hidden
+        self.inp = _conv_block(cfg.dim_input, H)
+        self.down1 = _conv_block(H, 2 * H, stride=2)
+        self.down2 = _conv_block(2 * H, 2 * H, stride=2)
+        self.up1 = _conv_block(4 * H, H)
+        self.up2 = _conv_block(2 * H, H)
+        self.out = nn.Conv1d(H, cfg.pose_dim, 1)
+
+    def forward(self, x_t, beta, context):
+        self._check(x_t, beta, context)
+        h0 = self.inp(denoiser_input(x_t, beta, context).transpose(1, 2))  # (B, H, N)
+        h1 = self.down1(h0)                                                # (B, 2H, N/2)
+        h2 = self.down2(h1)                                                # (B, 2H, N/4)
+        u = F.interpolate(h2, size=h1.shape[-1], mode="linear", align_corners=False)
+        u = self.up1(torch.cat([u, h1], 1))                                # (B, H, N/2)
+        u = F.interpolate(u, size=h0.shape[-1], mode="linear", align_corners=False)
+        u = self.up2(torch.cat([u, h0], 1))                                # (B, H, N)
+        return self.out(u).transpose(1, 2)                                 # (B, N, C)
+
+
+def build_denoiser(cfg: ModelConfig) -> _Denoiser:
+    """The backbone named by ``cfg.backbone``: ``"transformer"``, ``"gru"`` or ``"conv"``."""
+    return {"transformer": GestureTransformer, "gru": GRUDenoiser, "conv": ConvDenoiser}[cfg.backbone](cfg)

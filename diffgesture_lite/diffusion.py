@@ -1,0 +1,153 @@
+"""DDPM (Ho et al. 2020) as DiffGesture uses it, plus a DDIM sampler (Song et al. 2021).
+
+Forward process, with linear betas from beta_1 = 1e-4 to beta_T = 0.02 over T = 500 steps and
+beta_0 = 0 padded at index 0 (so tables are indexed by t directly)::
+
+    alpha_t    = 1 - beta_t
+    alphabar_t = prod_{s <= t} alpha_s                               (alphabar_0 = 1)
+    q(x_t | x_0) = N(sqrt(alphabar_t) x_0, (1 - alphabar_t) I)        -> q_sample
+
+Training minimises || eps - eps_theta(x_t, t, c) ||^2 with t ~ U{1..T} (epsilon prediction).
+Reverse step (the supplementary's Eq. in Section A.1)::
+
+    x_{t-1} = 1/sqrt(alpha_t) (x_t - (1 - alpha_t)/sqrt(1 - alphabar_t) eps) + sigma_t z
+    sigma_t^2 = (1 - alphabar_{t-1}) / (1 - alphabar_t) beta_t        (so sigma_1 = 0: z unused at t = 1)
+
+where z comes from a noise strategy of :mod:`diffgesture_lite.stabilizer`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import nn
+
+from .stabilizer import NoiseStrategy, make_strategy
+
+__all__ = ["extract", "VarianceSchedule", "q_sample", "p_sample", "ddpm_sample", "ddim_sample", "ddim_timesteps"]
+
+EpsFn = Callable[[torch.Tensor, int], torch.Tensor]  # (x_t (B, N, C), t) -> eps (B, N, C)
+
+
+def extract(a: torch.Tensor, t: torch.Tensor, shape) -> torch.Tensor:
+    """a[t] reshaped to broadcast against ``shape``: (T+1,), (B,) -> (B, 1, ..., 1)."""
+    return a.gather(0, t).reshape(t.shape[0], *([1] * (len(shape) - 1)))
+
+
+class VarianceSchedule(nn.Module):
+    """Linear betas and everything derived from them, precomputed once as buffers (index = t)."""
+
+    def __init__(self, num_steps: int = 500, beta_1: float = 1e-4, beta_T: float = 0.02):
+        super().__init__()
+        if int(num_steps) != num_steps or num_steps < 1:
+            raise ValueError(f"num_steps must be a positive integer, got {num_steps!r}")
+        if not 0 < beta_1 <= beta_T < 1:
+            raise ValueError(f"need 0 < beta_1 <= beta_T < 1, got {beta_1}, {beta_T}")
+        self.num_steps = int(num_steps)
+        betas = torch.cat([torch.zeros(1), torch.linspace(beta_1, beta_T, self.num_steps)]).double()  # beta_0 = 0
+        alphas = 1 - betas                                           # alpha_t
+        alpha_bars = torch.cumprod(alphas, 0)                        # alphabar_t, alphabar_0 = 1
+        sigmas = torch.zeros_like(betas)
+        sigmas[1:] = ((1 - alpha_bars[:-1]) / (1 - alpha_bars[1:]) * betas[1:]).sqrt()  # sigma_t, sigma_1 = 0
+        for name, v in dict(betas=betas, alphas=alphas, alpha_bars=alpha_bars, sigmas=sigmas,
+                            sqrt_alpha_bars=alpha_bars.sqrt(),
+                            sqrt_one_minus_alpha_bars=(1 - alpha_bars).sqrt()).items():
+            self.register_buffer(name, v.float(), persistent=False)
+
+    def uniform_sample_t(self, batch_size: int, generator: torch.Generator | None = None, device=None) -> torch.Tensor:
+        """t ~ U{1, ..., T}, shape (B,)."""
+        return torch.randint(1, self.num_steps + 1, (batch_size,), generator=generator, device=device)
+
+    def check_t(self, t: int) -> None:
+        if not 1 <= t <= self.num_steps:
+            raise ValueError(f"t must be in 1..{self.num_steps}, got {t}")
+
+
+def q_sample(schedule: VarianceSchedule, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    """x_t = sqrt(alphabar_t) x_0 + sqrt(1 - alphabar_t) eps. x0, noise: (B, N, C); t: (B,)."""
+    return (extract(schedule.sqrt_alpha_bars, t, x0.shape) * x0
+            + extract(schedule.sqrt_one_minus_alpha_bars, t, x0.shape) * noise)
+
+
+def p_sample(schedule: VarianceSchedule, x_t: torch.Tensor, t: int, eps: torch.Tensor,
+             z: torch.Tensor | None) -> torch.Tensor:
+    """One reverse step x_t -> x_{t-1} given the predicted eps and the noise z (unused at t = 1)."""
+    alpha, alpha_bar, sigma = schedule.alphas[t], schedule.alpha_bars[t], schedule.sigmas[t]
+    mean = (x_t - (1 - alpha) / (1 - alpha_bar).sqrt() * eps) / alpha.sqrt()  # mu_theta(x_t, t)
+    if t == 1 or z is None:
+        return mean
+    return mean + sigma * z
+
+
+def _start(shape, generator, device, x_T):
+    if x_T is not None:
+        if tuple(x_T.shape) != tuple(shape):
+            raise ValueError(f"x_T must have shape {tuple(shape)}, got {tuple(x_T.shape)}")
+        return x_T
+    return torch.randn(*shape, generator=generator, device=device)  # x_T ~ N(0, I)
+
+
+@torch.no_grad()
+def ddpm_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, noise: str | NoiseStrategy = "naive",
+                generator: torch.Generator | None = None, device=None, x_T: torch.Tensor | None = None,
+                return_trajectory: bool = False):
+    """Run the whole reverse chain t = T..1 with the given noise strategy. shape = (B, N, C).
+
+    Returns x_0 (B, N, C), or (x_0, trajectory) with the trajectory (T+1, B, N, C) on the CPU,
+    index t holding x_t.
+    """
+    strategy = make_strategy(noise, num_steps=schedule.num_steps)
+    x = _start(shape, generator, device, x_T)
+    traj = [x.cpu()] if return_trajectory else None
+    for t in range(schedule.num_steps, 0, -1):
+        eps = eps_fn(x, t)
+        z = strategy.sample(shape, t, generator=generator, device=x.device, dtype=x.dtype) if t > 1 else None
+        x = p_sample(schedule, x, t, eps, z)
+        if traj is not None:
+            traj.append(x.cpu())
+    if traj is not None:
+        return x, torch.stack(traj[::-1])
+    return x
+
+
+def ddim_timesteps(num_steps: int, steps: int) -> list[int]:
+    """``steps`` evenly spaced timesteps from T down to 1 (strictly decreasing)."""
+    if int(steps) != steps or not 1 <= steps <= num_steps:
+        raise ValueError(f"DDIM steps must be an integer in 1..{num_steps} (the schedule's T), got {steps!r}")
+    ts = torch.linspace(num_steps, 1, int(steps)).round().long().tolist()
+    return sorted(set(ts), reverse=True)
+
+
+@torch.no_grad()
+def ddim_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, steps: int = 50, eta: float = 0.0,
+                noise: str | NoiseStrategy = "naive", generator: torch.Generator | None = None, device=None,
+                x_T: torch.Tensor | None = None, return_trajectory: bool = False):
+    """DDIM (beyond the paper): a deterministic (eta = 0) or stochastic (eta > 0) sampler that
+    skips steps. With eta > 0 the noise is drawn through the same strategy interface.
+
+        x0_hat  = (x_t - sqrt(1 - ab_t) eps) / sqrt(ab_t)
+        sigma   = eta sqrt((1 - ab_prev) / (1 - ab_t)) sqrt(1 - ab_t / ab_prev)
+        x_prev  = sqrt(ab_prev) x0_hat + sqrt(1 - ab_prev - sigma^2) eps + sigma z
+    """
+    if eta < 0:
+        raise ValueError(f"eta must be >= 0, got {eta}")
+    strategy = make_strategy(noise, num_steps=schedule.num_steps)
+    ts = ddim_timesteps(schedule.num_steps, steps)
+    x = _start(shape, generator, device, x_T)
+    traj = [x.cpu()] if return_trajectory else None
+    ab = schedule.alpha_bars
+    for i, t in enumerate(ts):
+        t_prev = ts[i + 1] if i + 1 < len(ts) else 0
+        eps = eps_fn(x, t)
+        ab_t, ab_prev = ab[t], ab[t_prev]
+        x0_hat = (x - (1 - ab_t).sqrt() * eps) / ab_t.sqrt()
+        sigma = eta * ((1 - ab_prev) / (1 - ab_t) * (1 - ab_t / ab_prev)).clamp_min(0).sqrt()
+        x = ab_prev.sqrt() * x0_hat + (1 - ab_prev - sigma ** 2).clamp_min(0).sqrt() * eps
+        if eta > 0 and t_prev > 0:
+            x = x + sigma * strategy.sample(shape, t, generator=generator, device=x.device, dtype=x.dtype)
+        if traj is not None:
+            traj.append(x.cpu())
+    if traj is not None:
+        return x, torch.stack(traj[::-1])
+    return x

@@ -1,0 +1,241 @@
+"""The Diffusion Gesture Stabilizer (supplementary Section A): temporal-aware noise z(t).
+
+In the reverse step ``x_{t-1} = mu_theta(x_t, t) + sigma_t z`` the naive sampler draws
+``z_i(t) ~ N(0, I)`` independently for every frame i, which lets temporal jitter in. Every
+strategy here draws the (B, N, C) noise of one step as
+
+    z0(t)   ~ N(0, sigma_a1(t)^2 I)                 one C-vector per clip, shared by all frames
+    z_i(t)  ~ N(z0(t), sigma_a2(t)^2 I)             per frame, sigma_a1^2 + sigma_a2^2 = 1
+
+so that (Property 1) every z_i(t) is still N(0, I) and two frames correlate by sigma_a1(t)^2.
+The strategies differ only in sigma_a1(t), non-increasing in t (hot far from the data, cold near
+t = 0):
+
+* ``naive``:         sigma_a1 = 0                       (independent frames)
+* ``constant``:      sigma_a1 = 1 at every t            (the failed first attempt: one z0 for all frames)
+* ``thresholding``:  sigma_a1 = 1 for t <= t0, else 0   (Section A.1)
+* ``smooth``:        a ramp from 1 (t -> 0) to 0 (t >= t0); the authors' schedule is
+                     sigma_a1(t) = (t - t0)^2 / t0^2, and a step schedule is thresholding.
+
+Where sigma_a1 is exactly 0 or 1 only the one needed draw is made, so a step schedule gives the
+same numbers as thresholding for the same generator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+__all__ = ["NoiseStrategy", "Naive", "Constant", "Thresholding", "Smooth", "SCHEDULES", "make_strategy",
+           "STRATEGIES", "property1_check"]
+
+
+def _quadratic(t, t0):   # the authors' schedule
+    return ((t0 - t) / t0) ** 2 if t < t0 else 0.0
+
+
+def _linear(t, t0):
+    return (t0 - t) / t0 if t < t0 else 0.0
+
+
+def _cosine(t, t0):
+    return 0.5 * (1 + math.cos(math.pi * t / t0)) if t < t0 else 0.0
+
+
+def _step(t, t0):
+    return 1.0 if t <= t0 else 0.0
+
+
+SCHEDULES: dict[str, Callable[[float, float], float]] = {
+    "quadratic": _quadratic, "linear": _linear, "cosine": _cosine, "step": _step}
+
+
+class NoiseStrategy:
+    """z(t) for one reverse step: ``sample(shape, t, generator) -> (B, N, C)``.
+
+    Subclasses define :meth:`sigma_a1`; the table of sigma_a1 over t = 0..T is precomputed and
+    validated once (within [0, 1] and non-increasing in t).
+    """
+
+    name = "strategy"
+
+    def __init__(self, num_steps: int = 500):
+        if int(num_steps) != num_steps or num_steps < 1:
+            raise ValueError(f"num_steps must be a positive integer, got {num_steps!r}")
+        self.num_steps = int(num_steps)
+        table = np.array([float(self._sigma_a1(t)) for t in range(self.num_steps + 1)])
+        if not np.all(np.isfinite(table)) or table.min() < 0 or table.max() > 1:
+            raise ValueError(f"{self.name}: sigma_a1(t) must lie within [0, 1] for t in 0..{self.num_steps}, "
+                             f"got values in [{table.min():.3g}, {table.max():.3g}]")
+        if np.any(np.diff(table[1:]) > 1e-12):
+            bad = int(np.argmax(np.diff(table[1:]) > 1e-12)) + 1
+            raise ValueError(f"{self.name}: sigma_a1(t) must be non-increasing in t (cold near t = 0), "
+                             f"but it rises from t={bad} to t={bad + 1}")
+        self._table = table
+
+    def _sigma_a1(self, t: int) -> float:
+        raise NotImplementedError
+
+    def sigma_a1(self, t: int) -> float:
+        """Standard deviation of the shared part z0(t); the frame-to-frame correlation is its square."""
+        if not 0 <= t <= self.num_steps:
+            raise ValueError(f"t must be in 0..{self.num_steps}, got {t}")
+        return float(self._table[int(t)])
+
+    def sigma_a2(self, t: int) -> float:
+        """Standard deviation of the per-frame part: sqrt(1 - sigma_a1^2)."""
+        return math.sqrt(max(0.0, 1.0 - self.sigma_a1(t) ** 2))
+
+    def correlation(self) -> np.ndarray:
+        """Predicted correlation between two frames' noise, sigma_a1(t)^2, for t = 0..T."""
+        return self._table ** 2
+
+    def sample(self, shape, t: int, generator: torch.Generator | None = None, device=None,
+               dtype=torch.float32) -> torch.Tensor:
+        """Noise z(t) of shape (B, N, C): one shared draw per clip, one per frame, mixed."""
+        if len(shape) != 3:
+            raise ValueError(f"shape must be (B, N, C), got {tuple(shape)}")
+        B, N, C = shape
+        s1, s2 = self.sigma_a1(t), self.sigma_a2(t)
+        if s1 == 0.0:    # independent frames: one draw
+            return torch.randn(B, N, C, generator=generator, device=device, dtype=dtype)
+        z0 = torch.randn(B, 1, C, generator=generator, device=device, dtype=dtype)  # (B, 1, C)
+        if s2 == 0.0:    # fully shared: z_i = z0 for every frame
+            return z0.expand(B, N, C).contiguous()
+        zi = torch.randn(B, N, C, generator=generator, device=device, dtype=dtype)  # (B, N, C)
+        return s1 * z0 + s2 * zi  # z0(t) ~ N(0, s1^2), z_i | z0 ~ N(z0, s2^2)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(num_steps={self.num_steps})"
+
+
+class Naive(NoiseStrategy):
+    """z_i(t) ~ N(0, I) independently for every frame: the plain DDPM sampler."""
+
+    name = "naive"
+
+    def _sigma_a1(self, t):
+        return 0.0
+
+
+class Constant(NoiseStrategy):
+    """One z0 ~ N(0, I) shared by all frames at every step (drawn afresh each step).
+
+    The paper's failed first attempt: values along a dimension collapse together, because the
+    network never saw noisy data of this kind in training. Kept for the lesson.
+    """
+
+    name = "constant"
+
+    def _sigma_a1(self, t):
+        return 1.0
+
+
+def _check_t0(t0, num_steps):
+    if not isinstance(t0, (int, np.integer)) or not 0 <= t0 <= num_steps:
+        raise ValueError(f"t0 must be an integer in 0..{num_steps}, got {t0!r}")
+    return int(t0)
+
+
+class Thresholding(NoiseStrategy):
+    """Naive noise for t > t0, one shared z0 for all frames for t <= t0 (Section A.1)."""
+
+    name = "thresholding"
+
+    def __init__(self, t0: int = 25, num_steps: int = 500):
+        self.t0 = _check_t0(t0, num_steps)
+        super().__init__(num_steps)
+
+    def _sigma_a1(self, t):
+        return _step(t, self.t0)
+
+    def __repr__(self):
+        return f"Thresholding(t0={self.t0}, num_steps={self.num_steps})"
+
+
+class Smooth(NoiseStrategy):
+    """Smooth Sampling (Section A.1): sigma_a1(t) ramps from 1 near t = 0 down to 0 at t0.
+
+    ``schedule`` is a name from :data:`SCHEDULES` (``"quadratic"`` is the authors') or a callable
+    ``f(t, t0) -> sigma_a1``, which must be within [0, 1] and non-increasing in t.
+    """
+
+    name = "smooth"
+
+    def __init__(self, schedule: str | Callable = "quadratic", t0: int = 25, num_steps: int = 500):
+        self.t0 = _check_t0(t0, num_steps)
+        if isinstance(schedule, str):
+            if schedule not in SCHEDULES:
+                raise ValueError(f"unknown schedule {schedule!r}; expected one of {sorted(SCHEDULES)} or a callable")
+            self.schedule_name, self.schedule = schedule, SCHEDULES[schedule]
+        elif callable(schedule):
+            self.schedule_name, self.schedule = getattr(schedule, "__name__", "custom"), schedule
+        else:
+            raise ValueError(f"schedule must be a name or a callable f(t, t0), got {schedule!r}")
+        if self.t0 == 0 and self.schedule is not _step:
+            raise ValueError("smooth ramps need t0 >= 1")
+        super().__init__(num_steps)
+
+    def _sigma_a1(self, t):
+        return self.schedule(t, self.t0)
+
+    def __repr__(self):
+        return f"Smooth(schedule={self.schedule_name!r}, t0={self.t0}, num_steps={self.num_steps})"
+
+
+STRATEGIES = ("naive", "constant", "thresholding", "smooth")
+
+
+def make_strategy(name: str | NoiseStrategy, t0: int = 25, schedule: str | Callable = "quadratic",
+                  num_steps: int = 500) -> NoiseStrategy:
+    """A strategy by name: ``naive``, ``constant``, ``thresholding`` (t0) or ``smooth`` (schedule, t0)."""
+    if isinstance(name, NoiseStrategy):
+        if name.num_steps != num_steps:
+            raise ValueError(f"strategy was built for {name.num_steps} steps, the schedule has {num_steps}")
+        return name
+    if name == "naive":
+        return Naive(num_steps)
+    if name == "constant":
+        return Constant(num_steps)
+    if name == "thresholding":
+        return Thresholding(t0, num_steps)
+    if name == "smooth":
+        return Smooth(schedule, t0, num_steps)
+    raise ValueError(f"unknown noise strategy {name!r}; expected one of {STRATEGIES}")
+
+
+# ----------------------------------------------------------------------------------------------
+# Property 1, numerically
+# ----------------------------------------------------------------------------------------------
+
+
+def property1_check(strategy: NoiseStrategy, t: int, n_samples: int = 20000, n_frames: int = 34,
+                    n_channels: int = 8, generator: torch.Generator | None = None) -> dict:
+    """Draw ``n_samples`` clips of noise at step t and test Property 1 on them.
+
+    Uses frame 0 (all channels, independent) for the marginal: its mean and variance with their
+    standard errors, and a Kolmogorov-Smirnov test against N(0, 1); frames 0 and 1 for the
+    correlation, next to its prediction sigma_a1(t)^2 (standard error (1 - rho^2) / sqrt(n)).
+    """
+    from scipy import stats
+
+    if n_samples < 10 or n_frames < 2 or n_channels < 1:
+        raise ValueError("need n_samples >= 10, n_frames >= 2, n_channels >= 1")
+    z = strategy.sample((n_samples, n_frames, n_channels), t, generator=generator).double()
+    x = z[:, 0, :].reshape(-1).numpy()          # (n_samples * C,) independent N(0, 1) if Property 1 holds
+    n = x.size
+    mean, var = float(x.mean()), float(x.var(ddof=1))
+    ks = stats.kstest(x, "norm")
+    a, b = z[:, 0, :].reshape(-1).numpy(), z[:, 1, :].reshape(-1).numpy()
+    corr = float(np.corrcoef(a, b)[0, 1])
+    rho = strategy.sigma_a1(t) ** 2
+    return {
+        "t": int(t), "n": int(n),
+        "mean": mean, "mean_se": math.sqrt(var / n),
+        "var": var, "var_se": math.sqrt(2.0 / (n - 1)),   # se of a sample variance of N(0, 1)
+        "ks_stat": float(ks.statistic), "ks_pvalue": float(ks.pvalue),
+        "corr": corr, "corr_pred": rho, "corr_se": (1 - rho ** 2) / math.sqrt(n) + 1e-12,
+    }
