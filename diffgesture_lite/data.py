@@ -109,14 +109,15 @@ def _script(rng: np.random.Generator, seconds: float) -> dict:
             d = rng.uniform(0.12, 0.28)
             if t + d > seconds - 0.1:
                 break
-            st = bool(rng.random() < 0.38) or (k == 0 and rng.random() < 0.6)
+            # stress: never two in a row, so that strokes stay apart (>= ~0.3 s)
+            st = (not (stressed and stressed[-1] and k > 0)) and (bool(rng.random() < 0.45) or (k == 0 and rng.random() < 0.6))
             starts.append(t)
             durs.append(d)
             stressed.append(st)
-            loud.append(phrase_gain * (rng.uniform(0.75, 1.0) if st else rng.uniform(0.18, 0.35)))
+            loud.append(phrase_gain * (rng.uniform(0.75, 1.0) if st else rng.uniform(0.12, 0.25)))
             r = rng.random()
-            tokens.append(1 if r < 0.05 else 2 if r < 0.10 else 3 if r < 0.15 else int(rng.integers(4, len(VOCAB))))
-            burst.append(bool(rng.random() < 0.5))
+            tokens.append(1 if r < 0.025 else 2 if r < 0.05 else 3 if r < 0.075 else int(rng.integers(4, len(VOCAB))))
+            burst.append(st and bool(rng.random() < 0.7))  # consonant bursts sharpen stressed onsets
             t += d + rng.uniform(0.02, 0.08)
         t += rng.uniform(0.3, 0.9)  # pause between phrases
     return {k: np.array(v) for k, v in dict(start=starts, dur=durs, stressed=stressed, loud=loud,
@@ -144,7 +145,7 @@ def _render_audio(rng: np.random.Generator, script: dict, style: SpeakerStyle, s
         contour = 1 + (0.10 if st else 0.0) * np.exp(-tt / 0.08) + 0.04 * np.sin(2 * np.pi * tt / d + rng.uniform(0, 6.3))
         phase = 2 * np.pi * np.cumsum(style.f0 * contour) / SR  # (m,)
         voiced = (tilt * np.sin(harmonics * phase[None, :] + rng.uniform(0, 6.3, (10, 1)))).sum(0)
-        attack = 0.004 if st else 0.015
+        attack = 0.004 if st else 0.05  # unstressed syllables swell in softly: weak onsets
         env = np.minimum(tt / attack, 1.0) * np.exp(-tt / (d / 2.2))
         env[-int(0.01 * SR):] *= np.linspace(1, 0, int(0.01 * SR))
         y[i0:i0 + m] += a * 0.6 * voiced * env

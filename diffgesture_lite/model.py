@@ -130,7 +130,7 @@ class DiffGesture(nn.Module):
 
     @torch.no_grad()
     def sample(self, seed_poses: torch.Tensor, audio=None, words=None, speaker=None,
-               noise: str | NoiseStrategy = "thresholding", t0: int = 25, schedule: str = "quadratic",
+               noise: str | NoiseStrategy = "smooth", t0: int = 25, schedule: str = "quadratic",
                guidance: float | None = None, sampler: str = "ddpm", steps: int = 50, eta: float = 0.0,
                generator: torch.Generator | None = None, x_T: torch.Tensor | None = None,
                unconditional: bool = False, return_trajectory: bool = False):

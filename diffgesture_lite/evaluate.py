@@ -1,0 +1,108 @@
+"""Evaluating a trained model on the synthetic test split: FGD, BC, Diversity and jitter.
+
+Rows: the ground truth; the model; and two controls that a model which really listens to the
+audio must beat: the null context (unconditional samples) and samples conditioned on the audio
+of a *different* window (scored against the window's own audio). Seed poses are the ground
+truth's first 4 frames, as in the authors' test script.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .data import SyntheticCoSpeech
+from .metrics import (
+    audio_beats,
+    beat_consistency,
+    diversity,
+    fgd,
+    jitter,
+    load_feature_extractor,
+    mean_angle_change,
+)
+
+__all__ = ["evaluate", "results_table", "write_between_markers", "sample_split"]
+
+
+def sample_split(model, ds: SyntheticCoSpeech, audio=None, unconditional: bool = False, seed: int = 0,
+                 batch_size: int = 256, **sample_kw) -> torch.Tensor:
+    """Generate one clip per window of ``ds`` (model space), seeded by its first 4 true poses."""
+    g = torch.Generator().manual_seed(seed)
+    audio = ds.audio if audio is None else audio
+    out = []
+    for i in range(0, len(ds), batch_size):
+        sl = slice(i, i + batch_size)
+        out.append(model.sample(ds.poses[sl, : model.cfg.n_pre_poses], audio=audio[sl] if model.cfg.use_audio else None,
+                                words=ds.words[sl] if model.cfg.use_text else None,
+                                speaker=ds.speaker[sl] if model.cfg.use_speaker else None,
+                                unconditional=unconditional, generator=g, **sample_kw))
+    return torch.cat(out)
+
+
+def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: SyntheticCoSpeech | None = None,
+             ae=None, controls: bool = True, seed: int = 0, **sample_kw) -> dict:
+    """Metrics of ground truth, the model and (with ``controls``) the two controls.
+
+    ``sample_kw`` go to :meth:`DiffGesture.sample` (noise, t0, guidance, sampler, steps).
+    """
+    sk = model.cfg.skeleton
+    test_ds = test_ds or SyntheticCoSpeech("test", sk)
+    train_ds = train_ds or SyntheticCoSpeech("train", sk)
+    ae = ae or load_feature_extractor()
+    mc = mean_angle_change(train_ds.dirs(train_ds.poses).numpy(), sk)
+    onsets = audio_beats(test_ds.audio.numpy())
+    real_feat = ae.features(test_ds.poses)
+
+    def score(poses: torch.Tensor, seconds: float | None = None) -> dict:
+        dirs = test_ds.dirs(poses).numpy()
+        feat = ae.features(poses)
+        row = {"FGD": fgd(real_feat, feat), "BC": beat_consistency(dirs, mc, onsets=onsets, skeleton=sk),
+               "Diversity": diversity(feat, generator=torch.Generator().manual_seed(seed))}
+        row.update(jitter(dirs, sk))
+        if seconds is not None:
+            row["seconds"] = round(seconds, 1)
+        return row
+
+    rows = {"ground truth": score(test_ds.poses)}
+    runs = {"DiffGesture (tiny)": {}}
+    if controls:
+        shift = len(test_ds) // 2  # another talk's window: talks are 21 windows long
+        runs["control: null context"] = {"unconditional": True}
+        runs["control: other window's audio"] = {"audio": torch.roll(test_ds.audio, shift, 0)}
+    for name, kw in runs.items():
+        t = time.perf_counter()
+        poses = sample_split(model, test_ds, seed=seed, **kw, **sample_kw)
+        rows[name] = score(poses, time.perf_counter() - t)
+    return {"rows": rows, "n_clips": len(test_ds), "sample": {k: str(v) for k, v in sample_kw.items()},
+            "torch": torch.__version__, "threads": torch.get_num_threads()}
+
+
+def results_table(result: dict) -> str:
+    """The result rows as a Markdown table."""
+    lines = ["| | FGD ↓ | BC ↑ | Diversity ↑ | acceleration | jerk |", "|---|---|---|---|---|---|"]
+    for name, r in result["rows"].items():
+        lines.append(f"| {name} | {r['FGD']:.3f} | {r['BC']:.3f} | {r['Diversity']:.3f} | "
+                     f"{r['acceleration']:.2f} | {r['jerk']:.1f} |")
+    return "\n".join(lines)
+
+
+def write_between_markers(path: str | Path, name: str, text: str) -> None:
+    """Replace the text between ``<!-- name:start -->`` and ``<!-- name:end -->`` in a file."""
+    path = Path(path)
+    src = path.read_text()
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    if start not in src or end not in src:
+        raise ValueError(f"{path} has no {start} ... {end} markers")
+    pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
+    path.write_text(pattern.sub(lambda _: f"{start}\n{text}\n{end}", src, count=1))
+
+
+def save_result(result: dict, path: str | Path) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(result, indent=2, default=lambda o: float(o) if isinstance(o, np.floating) else str(o)))
