@@ -73,8 +73,10 @@ def q_sample(schedule: VarianceSchedule, x0: torch.Tensor, t: torch.Tensor, nois
 def p_sample(schedule: VarianceSchedule, x_t: torch.Tensor, t: int, eps: torch.Tensor,
              z: torch.Tensor | None) -> torch.Tensor:
     """One reverse step x_t -> x_{t-1} given the predicted eps and the noise z (unused at t = 1)."""
-    alpha, alpha_bar, sigma = schedule.alphas[t], schedule.alpha_bars[t], schedule.sigmas[t]
-    mean = (x_t - (1 - alpha) / (1 - alpha_bar).sqrt() * eps) / alpha.sqrt()  # mu_theta(x_t, t)
+    alpha, beta, sigma = schedule.alphas[t], schedule.betas[t], schedule.sigmas[t]
+    # 1 - alpha_t = beta_t and sqrt(1 - alphabar_t) come from the buffers: recomputing them from
+    # float32 alpha's near 1 loses ~3 digits at small t
+    mean = (x_t - beta / schedule.sqrt_one_minus_alpha_bars[t] * eps) / alpha.sqrt()  # mu_theta(x_t, t)
     if t == 1 or z is None:
         return mean
     return mean + sigma * z

@@ -9,6 +9,10 @@ import torch  # noqa: E402
 
 from diffgesture_lite import DiffGesture, SyntheticCoSpeech, preset  # noqa: E402
 
+# One intra-op thread: on a shared 2-core machine, two OpenMP threads that spin-wait for each
+# other made a small training step ~50x slower (0.9 s against 0.018 s, measured under load).
+torch.set_num_threads(1)
+
 
 @pytest.fixture(scope="session")
 def test_split():

@@ -242,10 +242,10 @@ def test_animate_and_save_gif(tmp_path):
         save_gif(anim, tmp_path / "clip.png")
 
 
-@pytest.mark.filterwarnings("ignore:Animation was deleted")
-def test_animate_single_sequence_updates_lines():
+def test_animate_single_sequence_updates_lines(tmp_path):
     seq = dirs_to_joints(_random_dirs((3,), TED_GESTURE, seed=7), TED_GESTURE)
     anim = animate(seq, TED_GESTURE)
+    save_gif(anim, tmp_path / "one.gif")  # render it (an unrendered animation warns when freed)
     artists = anim._func(2)  # FuncAnimation's update function, called for frame 2
     assert len(artists) == TED_GESTURE.n_bones
     x, y = artists[0].get_data()

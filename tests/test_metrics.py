@@ -1,0 +1,138 @@
+"""FGD, BC, Diversity and jitter on inputs whose answer is known."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from diffgesture_lite.metrics import (
+    PoseAutoEncoder,
+    angle_change,
+    beat_consistency,
+    diversity,
+    fgd,
+    frechet_distance,
+    jitter,
+    load_feature_extractor,
+    motion_beats,
+    save_feature_extractor,
+    train_pose_autoencoder,
+)
+from diffgesture_lite.skeleton import TED_GESTURE, joints_to_dirs
+
+
+def test_fgd_identical_is_zero_and_mean_shift_is_squared_norm():
+    rng = np.random.default_rng(0)
+    f = rng.normal(size=(500, 8))
+    assert abs(fgd(f, f)) < 1e-6
+    d = rng.normal(size=8)
+    assert fgd(f, f + d) == pytest.approx(float(d @ d), rel=1e-6, abs=1e-6)
+
+
+def test_frechet_distance_of_scaled_covariances():
+    k = 5
+    # Tr(I + 4I - 2 sqrt(4 I)) = k
+    assert frechet_distance(np.zeros(k), np.eye(k), np.zeros(k), 4 * np.eye(k)) == pytest.approx(k, rel=1e-9)
+
+
+def test_fgd_near_singular_covariance_is_finite():
+    rng = np.random.default_rng(1)
+    f = rng.normal(size=(6, 32))  # 6 clips in 32 dims: rank-deficient covariances
+    g = rng.normal(size=(6, 32))
+    v = fgd(f, g)
+    assert math.isfinite(v) and v > 0
+
+
+def test_fgd_bad_shapes():
+    with pytest.raises(ValueError, match="same d"):
+        fgd(np.zeros((4, 3)), np.zeros((4, 2)))
+
+
+def _elbow_clip(T=34, freq=1.0):
+    """A right elbow that flexes as a sine; the rest still. Returns (T, 27) unit directions."""
+    t = np.arange(T) / 15
+    joints = np.zeros((T, 10, 3))
+    joints[:, 1] = [0, 0.26, 0]
+    joints[:, 2] = [0, 0.4, 0.1]
+    joints[:, 3] = [0, 0.5, 0.0]
+    joints[:, 4] = [-0.22, 0.26, 0]
+    joints[:, 5] = [-0.22, -0.1, 0]
+    ang = 0.6 + 0.5 * np.sin(2 * np.pi * freq * t)
+    joints[:, 6] = joints[:, 5] + 0.33 * np.stack([0 * t, -np.cos(ang), np.sin(ang)], -1)
+    joints[:, 7] = [0.22, 0.26, 0]
+    joints[:, 8] = [0.22, -0.1, 0]
+    joints[:, 9] = [0.22, -0.43, 0]
+    return joints_to_dirs(joints, TED_GESTURE), t, ang
+
+
+def test_motion_beats_at_extremes_of_a_sine():
+    dirs, t, ang = _elbow_clip()
+    mc = angle_change(dirs[None]).reshape(-1, 4).mean(0) + 1e-3  # still pairs: avoid 0 / 0
+    beats = motion_beats(dirs[None], mc)[0]
+    # velocity of sin(2 pi t) vanishes at t = 0.25, 0.75, 1.25, 1.75 s; a beat frame t marks
+    # the change from t-1 to t, so it lies within one frame of the extreme
+    extremes = np.array([0.25, 0.75, 1.25, 1.75])
+    assert len(beats) == len(extremes)
+    assert np.all(np.abs(beats - extremes) <= 1 / 15 + 1e-9)
+
+
+def test_bc_is_one_when_audio_beats_sit_on_motion_beats_and_decays_with_offset():
+    dirs, _, _ = _elbow_clip()
+    mc = angle_change(dirs[None]).reshape(-1, 4).mean(0) + 1e-3
+    beats = motion_beats(dirs[None], mc)[0]
+    assert beat_consistency(dirs[None], mc, onsets=[beats]) == pytest.approx(1.0)
+    # shifted by 0.1 s (= sigma) each audio beat scores exp(-1/2); beats are 0.5 s apart
+    assert beat_consistency(dirs[None], mc, onsets=[beats + 0.1]) == pytest.approx(math.exp(-0.5), rel=1e-9)
+
+
+def test_bc_skips_clips_without_motion_beats_and_rejects_bad_calls():
+    dirs, _, _ = _elbow_clip()
+    still = np.repeat(dirs[:1], 34, 0)  # no motion: no beats
+    mc = angle_change(dirs[None]).reshape(-1, 4).mean(0) + 1e-3
+    beats = motion_beats(dirs[None], mc)[0]
+    both = np.stack([dirs, still])
+    assert beat_consistency(both, mc, onsets=[beats, np.array([0.3, 1.0])]) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="exactly one"):
+        beat_consistency(both, mc)
+    with pytest.raises(ValueError, match="undefined"):
+        beat_consistency(still[None], mc, onsets=[np.array([0.5])])
+
+
+def test_diversity_known_values():
+    f = np.zeros((2, 8))
+    f[1] = 1.0
+    assert diversity(f, n_pairs=100, generator=torch.Generator().manual_seed(0)) == pytest.approx(8.0)
+    assert diversity(np.ones((10, 4))) == 0.0
+    with pytest.raises(ValueError):
+        diversity(np.ones((1, 4)))
+
+
+def test_jitter_zero_for_a_still_pose_and_larger_for_alternating_frames():
+    dirs, _, _ = _elbow_clip()
+    still = np.repeat(dirs[:1], 34, 0)
+    assert jitter(still)["acceleration"] == pytest.approx(0.0, abs=1e-9)
+    flicker = dirs.copy()
+    flicker[1::2] = dirs[17]
+    assert jitter(flicker)["acceleration"] > 5 * jitter(dirs)["acceleration"]
+    assert jitter(flicker)["jerk"] > 5 * jitter(dirs)["jerk"]
+
+
+def test_pose_autoencoder_learns_and_round_trips(tmp_path):
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(64, 34, 27, generator=g).cumsum(1) * 0.05  # smooth random walks
+    ae, losses = train_pose_autoencoder(x, steps=80, batch_size=32, seed=0)
+    assert np.mean(losses[-10:]) < 0.7 * np.mean(losses[:10])
+    assert ae.features(x).shape == (64, 32)
+    save_feature_extractor(ae, tmp_path / "ae")
+    ae2 = load_feature_extractor(tmp_path / "ae")
+    torch.testing.assert_close(ae.features(x), ae2.features(x))
+    with pytest.raises(ValueError, match=r"\(B, 34, 27\)"):
+        PoseAutoEncoder().encode(torch.zeros(2, 30, 27))
+    with pytest.raises(FileNotFoundError, match="train-ae"):
+        load_feature_extractor(tmp_path / "missing")
+
+
+def test_shipped_feature_extractor_loads():
+    ae = load_feature_extractor()
+    assert ae.latent == 32 and ae.pose_dim == 27

@@ -1,0 +1,288 @@
+"""DiffGesture: sizes of the paper's models, context combinations, backbones, the head's
+activation, configuration, argument checks, overfitting one batch, classifier-free guidance."""
+
+import itertools
+
+import pytest
+import torch
+
+from diffgesture_lite import DiffGesture, ModelConfig, preset
+from diffgesture_lite.denoiser import build_denoiser, denoiser_input, time_embedding
+from diffgesture_lite.diffusion import ddim_sample
+
+# ----------------------------------------------------------------------------------------------
+# sizes
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name, n_params, dim_input, hidden", [
+    ("ted_gesture", 6_457_271, 90, 256),
+    ("ted_expressive", 25_620_093, 288, 512),
+])
+def test_paper_model_sizes(name, n_params, dim_input, hidden):
+    cfg = preset(name)
+    assert cfg.dim_input == dim_input
+    with torch.device("meta"):  # no memory, no initialisation cost
+        model = DiffGesture(cfg)
+    assert model.n_parameters() == n_params
+    assert model.denoiser.embed.in_features == dim_input
+    assert model.denoiser.pos_embed.shape == (1, 34, hidden)
+    assert len(model.denoiser.blocks1) == len(model.denoiser.blocks2) == 4
+    assert model.null_context.shape == (1, 32 + cfg.pose_dim + 1)  # REFERENCE: 1 x (32 + pose_dim + 1)
+
+
+def test_tiny_size():
+    with torch.device("meta"):
+        assert DiffGesture(preset("tiny")).n_parameters() == 280_951
+
+
+@pytest.mark.parametrize("a, t, s", list(itertools.product([False, True], repeat=3)))
+def test_context_combinations(a, t, s, small_split):
+    cfg = preset("tiny", use_audio=a, use_text=t, use_speaker=s, depth=2)
+    assert cfg.dim_input == 27 + 3 + 27 + 1 + 32 * a + 32 * t + 16 * s
+    assert cfg.context_code == f"{int(a)}{int(t)}{int(s)}"
+    torch.manual_seed(0)
+    model = DiffGesture(cfg)
+    assert model.denoiser.embed.in_features == cfg.dim_input
+    assert (model.audio_encoder is not None, model.text_encoder is not None,
+            model.speaker_encoder is not None) == (a, t, s)
+    batch = small_split.batch(torch.arange(2))
+    loss = model.loss(batch, generator=torch.Generator().manual_seed(0))
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    ctx = model.context(batch["poses"][:, :4], batch["audio"], batch["words"], batch["speaker"])
+    assert ctx.shape == (2, 34, cfg.context_dim)
+
+
+def test_missing_modality_raises(small_split):
+    model = DiffGesture(preset("tiny", use_text=True, depth=2))
+    batch = small_split.batch(torch.arange(2))
+    with pytest.raises(ValueError, match="words"):
+        model.context(batch["poses"][:, :4], batch["audio"])
+
+
+# ----------------------------------------------------------------------------------------------
+# denoiser input and backbones
+# ----------------------------------------------------------------------------------------------
+
+
+def test_time_embedding_and_denoiser_input():
+    beta = torch.tensor([1e-4, 0.02])
+    emb = time_embedding(beta)
+    torch.testing.assert_close(emb, torch.stack([beta, beta.sin(), beta.cos()], -1))
+    x, ctx = torch.randn(2, 34, 27), torch.randn(2, 34, 60)
+    inp = denoiser_input(x, beta, ctx)
+    assert inp.shape == (2, 34, 27 + 3 + 60)
+    torch.testing.assert_close(inp[..., :27], x)
+    torch.testing.assert_close(inp[:, 5, 27:30], emb)  # the same embedding on every frame
+    torch.testing.assert_close(inp[..., 30:], ctx)
+
+
+@pytest.mark.parametrize("backbone", ["transformer", "gru", "conv"])
+def test_backbones_same_interface(backbone):
+    cfg = preset("tiny", backbone=backbone, hidden=32, depth=2, gru_layers=1)
+    torch.manual_seed(0)
+    net = build_denoiser(cfg).eval()
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 34, 27, generator=g)
+    ctx = torch.randn(2, 34, cfg.context_dim, generator=g)
+    eps = net(x, torch.tensor([1e-3, 0.01]), ctx)
+    assert eps.shape == (2, 34, 27)
+    assert torch.isfinite(eps).all()
+    with pytest.raises(ValueError, match="context"):
+        net(x, torch.tensor([1e-3, 0.01]), ctx[..., :-1])
+    with pytest.raises(ValueError, match="beta"):
+        net(x, torch.tensor([1e-3]), ctx)
+
+
+def test_head_negative_slope_one_is_linear():
+    torch.manual_seed(0)
+    default = DiffGesture(preset("tiny"))
+    torch.manual_seed(0)
+    authors = DiffGesture(preset("tiny", head_negative_slope=1.0))
+    assert authors.n_parameters() == default.n_parameters()
+    assert authors.denoiser.head[1].negative_slope == 1.0
+    assert default.denoiser.head[1].negative_slope == 0.01
+    # an affine map keeps affine combinations: f(a x + (1 - a) y) = a f(x) + (1 - a) f(y)
+    g = torch.Generator().manual_seed(1)
+    x, y = torch.randn(16, 64, generator=g), torch.randn(16, 64, generator=g)
+    a = 0.3
+    with torch.no_grad():
+        for model, linear in ((authors, True), (default, False)):
+            f = model.denoiser.head
+            lhs, rhs = f(a * x + (1 - a) * y), a * f(x) + (1 - a) * f(y)
+            if linear:
+                torch.testing.assert_close(lhs, rhs, atol=1e-5, rtol=1e-5)
+            else:  # the default head really is nonlinear
+                assert (lhs - rhs).abs().max() > 1e-3
+
+
+# ----------------------------------------------------------------------------------------------
+# configuration
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["tiny", "ted_gesture", "ted_expressive"])
+def test_config_json_round_trip(name, tmp_path):
+    cfg = preset(name, use_text=True, backbone="gru")
+    assert ModelConfig.from_json(cfg.to_json()) == cfg
+    path = tmp_path / "cfg.json"
+    cfg.to_json(path)
+    assert ModelConfig.from_json(path) == cfg
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_preset_overrides_do_not_leak():
+    cfg = preset("tiny", hidden=32)
+    assert cfg.hidden == 32 and preset("tiny").hidden == 64
+    assert isinstance(preset("ted_gesture"), ModelConfig)
+
+
+def test_unknown_preset_and_fields():
+    with pytest.raises(ValueError, match="preset"):
+        preset("huge")
+    with pytest.raises(ValueError, match="unknown"):
+        ModelConfig.from_dict({**preset("tiny").to_dict(), "colour": "red"})
+
+
+@pytest.mark.parametrize("change, match", [
+    (dict(backbone="lstm"), "backbone"),
+    (dict(hidden=0), "hidden"),
+    (dict(depth=3), "depth"),
+    (dict(hidden=30, heads=4), "divisible"),
+    (dict(n_pre_poses=34), "n_pre_poses"),
+    (dict(n_pre_poses=-1), "n_pre_poses"),
+    (dict(beta_1=0.05), "beta"),
+    (dict(beta_T=1.5), "beta"),
+    (dict(null_cond_prob=1.0), "null_cond_prob"),
+    (dict(guidance=-0.5), "guidance"),
+    (dict(diffusion_steps=0), "diffusion_steps"),
+])
+def test_bad_config_raises(change, match):
+    with pytest.raises(ValueError, match=match):
+        preset("tiny", **change)
+
+
+# ----------------------------------------------------------------------------------------------
+# argument checks
+# ----------------------------------------------------------------------------------------------
+
+
+def test_seed_channel(tiny50):
+    seed = torch.randn(2, 4, 27)
+    ch = tiny50.seed_channel(seed)
+    assert ch.shape == (2, 34, 28)
+    torch.testing.assert_close(ch[:, :4, :27], seed)
+    assert (ch[:, :4, 27] == 1).all() and (ch[:, 4:] == 0).all()
+
+
+@pytest.mark.parametrize("shape", [(2, 3, 27), (2, 4, 26), (4, 27)])
+def test_seed_poses_wrong_shape_raises(tiny50, shape):
+    with pytest.raises(ValueError, match="seed_poses"):
+        tiny50.sample(torch.zeros(shape), torch.zeros(2, 36267), sampler="ddim", steps=2)
+
+
+def test_sample_argument_checks(tiny50):
+    seed, audio = torch.zeros(1, 4, 27), torch.zeros(1, 36267)
+    with pytest.raises(ValueError, match="guidance"):
+        tiny50.sample(seed, audio, guidance=-1.0, sampler="ddim", steps=2)
+    with pytest.raises(ValueError, match="sampler"):
+        tiny50.sample(seed, audio, sampler="euler")
+    with pytest.raises(ValueError, match="audio"):
+        tiny50.sample(seed, None, sampler="ddim", steps=2)
+    with pytest.raises(ValueError, match="poses"):
+        tiny50.loss({"poses": torch.zeros(1, 34, 26), "audio": audio})
+
+
+def test_sample_restores_training_mode(tiny50):
+    tiny50.train()
+    try:
+        out = tiny50.sample(torch.zeros(1, 4, 27), torch.zeros(1, 36267), sampler="ddim", steps=3,
+                            generator=torch.Generator().manual_seed(0))
+        assert out.shape == (1, 34, 27) and torch.isfinite(out).all()
+        assert tiny50.training
+    finally:
+        tiny50.eval()
+
+
+# ----------------------------------------------------------------------------------------------
+# training: overfitting one batch
+# ----------------------------------------------------------------------------------------------
+
+
+def test_overfit_one_batch(small_split):
+    """60 Adam steps on one batch of 8 clips (~1 s): the fixed-noise loss falls below 0.6x.
+
+    A 2-block tiny model with seed-pose context only (the audio encoder dominates CPU time and
+    is not needed to memorise one batch). Measured: 1.07 -> 0.29 (ratio 0.27) for two seeds.
+    """
+    torch.manual_seed(0)
+    model = DiffGesture(preset("tiny", depth=2, use_audio=False))
+    batch = small_split.batch(torch.arange(8))
+
+    def fixed_loss():  # the same t, noise and null-context draws every time
+        with torch.no_grad():
+            return torch.stack([model.loss(batch, generator=torch.Generator().manual_seed(s))
+                                for s in range(8)]).mean().item()
+
+    before = fixed_loss()
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    g = torch.Generator().manual_seed(1)
+    for _ in range(60):
+        loss = model.loss(batch, generator=g)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = fixed_loss()
+    assert 0.5 < before < 2.0  # an untrained eps-predictor: MSE near Var(eps) = 1
+    assert after < 0.6 * before, (before, after)
+
+
+# ----------------------------------------------------------------------------------------------
+# classifier-free guidance
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cfg_inputs(small_split):
+    b = small_split.batch(torch.arange(2))
+    return b["poses"][:, :4], b["audio"]
+
+
+def _manual_sample(model, seed_poses, audio, guidance, seed):
+    """DDIM (eta 0, 10 steps) with eps = e_u + s (e_c - e_u) from two separate forwards."""
+    with torch.no_grad():
+        ctx = model.context(seed_poses, audio)
+        null = model.null(len(ctx))
+        betas = model.schedule.betas
+        B = len(ctx)
+
+        def eps_fn(x, t):
+            e_c = model.denoiser(x, betas[t].expand(B), ctx)
+            e_u = model.denoiser(x, betas[t].expand(B), null)
+            return e_u + guidance * (e_c - e_u)
+
+        return ddim_sample(eps_fn, model.schedule, (B, 34, 27), steps=10, eta=0.0,
+                           generator=torch.Generator().manual_seed(seed))
+
+
+@pytest.mark.parametrize("guidance", [0.0, 1.0, 1.15, 2.0])
+def test_guidance_matches_manual_mix(tiny50, cfg_inputs, guidance):
+    seed_poses, audio = cfg_inputs
+    got = tiny50.sample(seed_poses, audio, guidance=guidance, sampler="ddim", steps=10, eta=0.0,
+                        generator=torch.Generator().manual_seed(7))
+    want = _manual_sample(tiny50, seed_poses, audio, guidance, seed=7)
+    torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
+
+
+def test_guidance_endpoints(tiny50, cfg_inputs):
+    seed_poses, audio = cfg_inputs
+
+    def run(**kw):
+        return tiny50.sample(seed_poses, audio, sampler="ddim", steps=10, eta=0.0,
+                             generator=torch.Generator().manual_seed(3), **kw)
+
+    cond, uncond = run(guidance=1.0), run(guidance=0.0)
+    torch.testing.assert_close(run(unconditional=True), uncond)  # s = 0 is the null-context path
+    assert (cond - uncond).abs().max() > 1e-3                   # and it differs from s = 1
+    # the default scale is the config's 1.15, between and beyond the two endpoints
+    torch.testing.assert_close(run(), run(guidance=1.15))
