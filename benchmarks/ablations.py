@@ -1,11 +1,11 @@
 """The supplementary's ablations at tiny scale: Table 2 (context) and Table 3 (backbone).
 
 Every run trains the tiny preset for the same number of steps (same batch, seed and data), then
-is evaluated like the shipped model on the synthetic test split (DDPM-500, smooth sampling,
-guidance 1.15). Results go to ``benchmarks/results/ablations.json``; a run already there with
+is evaluated on the synthetic test split with guidance 1.15 and DDIM-50 (deterministic, eta = 0;
+ten times cheaper than DDPM-500, which matters for ten runs on a CPU). Results go to ``benchmarks/results/ablations.json``; a run already there with
 the same budget is not repeated (so the script can be resumed).
 
-    python -m benchmarks.ablations [--steps 1200] [--only 100 010 gru ...]
+    python -m benchmarks.ablations [--steps 1000] [--only 100 010 gru ...]
 """
 
 from __future__ import annotations
@@ -50,12 +50,13 @@ def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) 
     hist = train(model, data["train"], data["val"], steps=steps, batch_size=32, seed=seed, val_every=steps,
                  progress=False)
     t = time.perf_counter()
-    res = evaluate(model, data["test"], data["train"], ae, controls=False, seed=seed)
+    res = evaluate(model, data["test"], data["train"], ae, controls=False, seed=seed, sampler="ddim", steps=50)
     row = res["rows"]["DiffGesture (tiny)"]
     return {"context": context, "backbone": backbone, "steps": steps, "seed": seed,
             "n_parameters": model.n_parameters(), "train_seconds": round(hist["seconds"], 1),
             "eval_seconds": round(time.perf_counter() - t, 1), "val_loss": hist["val_loss"][-1],
-            "metrics": row, "ground_truth": res["rows"]["ground truth"], "torch": torch.__version__}
+            "metrics": row, "ground_truth": res["rows"]["ground truth"], "sampler": "ddim-50",
+            "torch": torch.__version__, "threads": torch.get_num_threads()}
 
 
 def runs(only=None) -> list[tuple[str, str]]:
@@ -67,7 +68,7 @@ def runs(only=None) -> list[tuple[str, str]]:
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=1200)
+    p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--only", nargs="*", default=None, help="contexts (e.g. 010), backbones, or run names")
     p.add_argument("--out", type=Path, default=OUT)

@@ -130,14 +130,15 @@ class DiffGesture(nn.Module):
 
     @torch.no_grad()
     def sample(self, seed_poses: torch.Tensor, audio=None, words=None, speaker=None,
-               noise: str | NoiseStrategy = "smooth", t0: int = 25, schedule: str = "quadratic",
+               noise: str | NoiseStrategy = "smooth", t0: int | None = None, schedule: str = "quadratic",
                guidance: float | None = None, sampler: str = "ddpm", steps: int = 50, eta: float = 0.0,
                generator: torch.Generator | None = None, x_T: torch.Tensor | None = None,
                unconditional: bool = False, return_trajectory: bool = False):
         """Generate (B, N, C) mean-subtracted direction vectors.
 
         seed_poses (B, n_pre, C); audio (B, 36267) / words (B, N) / speaker (B,) as the config
-        needs. ``noise`` is a strategy or its name (with ``t0`` and ``schedule``), ``guidance``
+        needs. ``noise`` is a strategy or its name (with ``t0``, default the authors' 25 or T if
+        smaller, and ``schedule``), ``guidance``
         the CFG scale (default: the config's 1.15), ``sampler`` ``"ddpm"`` (all T steps) or
         ``"ddim"`` (``steps`` steps, ``eta``). ``unconditional`` samples from the null context
         alone (a control). The model runs in eval mode during sampling.
@@ -147,7 +148,8 @@ class DiffGesture(nn.Module):
         guidance = self.cfg.guidance if guidance is None else float(guidance)
         if guidance < 0:
             raise ValueError(f"guidance scale must be >= 0, got {guidance}")
-        strategy = make_strategy(noise, t0=t0, schedule=schedule, num_steps=self.schedule.num_steps)
+        T = self.schedule.num_steps
+        strategy = make_strategy(noise, t0=min(25, T) if t0 is None else t0, schedule=schedule, num_steps=T)
         was_training = self.training
         self.eval()
         try:

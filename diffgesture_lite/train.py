@@ -2,8 +2,10 @@
 
 The authors' optimiser: Adam, lr 5e-4, betas (0.5, 0.999), gradient-norm clip 10 (batch 128 and
 500 epochs on TED; here a step count and/or a time budget, batch 32 by default). Batches are
-drawn from the stacked tensors of :class:`~diffgesture_lite.data.SyntheticCoSpeech`, with an
-explicit seed, so a run repeats on the same machine and torch version.
+drawn from the stacked tensors of :class:`~diffgesture_lite.data.SyntheticCoSpeech` (or any
+dataset with ``batch(index)``, ``__len__``, ``skeleton`` and ``mean_dir``: the way in for real TED
+data), with an explicit seed, so a run repeats on the same machine and torch version. The model
+trains where it is: move it to a GPU first (``model.to("cuda")``) and batches follow it.
 """
 
 from __future__ import annotations
@@ -29,12 +31,14 @@ def validation_loss(model: DiffGesture, ds: SyntheticCoSpeech, n: int = 256, see
     """The training objective on the first ``n`` windows of ``ds`` with fixed t and noise draws."""
     was = model.training
     model.eval()
-    g = torch.Generator().manual_seed(seed)
+    device = model.null_context.device
+    g = torch.Generator(device=device).manual_seed(seed)
     idx = torch.arange(min(n, len(ds)))
     total = 0.0
     for i in range(0, len(idx), batch_size):
         b = idx[i:i + batch_size]
-        total += model.loss(ds.batch(b), generator=g).item() * len(b)
+        batch = {k: v.to(device) for k, v in ds.batch(b).items()}
+        total += model.loss(batch, generator=g).item() * len(b)
     model.train(was)
     return total / len(idx)
 
@@ -58,7 +62,9 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
         raise ValueError(f"batch_size must be in 1..{len(train_ds)} (the training windows), got {batch_size}")
     if model.cfg.pose_dim != train_ds.skeleton.pose_dim:
         raise ValueError(f"model pose_dim {model.cfg.pose_dim} does not match the data's {train_ds.skeleton.pose_dim}")
-    g = torch.Generator().manual_seed(seed)
+    device = model.null_context.device  # CUDA only if the caller moved the model there
+    g = torch.Generator().manual_seed(seed)  # batch order, and on a CPU also t, noise and null-context draws
+    g_dev = g if device.type == "cpu" else torch.Generator(device=device).manual_seed(seed + 1)
     opt = optimizer or make_optimizer(model, lr)
     model.mean_dir = train_ds.mean_dir.clone()
     hist = {"step": [], "loss": [], "val_step": [], "val_loss": [], "grad_norm": []}
@@ -72,7 +78,8 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
             perm, pos = torch.randperm(len(train_ds), generator=g), 0
         idx = perm[pos:pos + batch_size]
         pos += batch_size
-        loss = model.loss(train_ds.batch(idx), generator=g)
+        batch = {k: v.to(device) for k, v in train_ds.batch(idx).items()}
+        loss = model.loss(batch, generator=g_dev)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         gn = torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)

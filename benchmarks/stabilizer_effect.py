@@ -1,0 +1,109 @@
+"""stabilizer_effect: what the Diffusion Gesture Stabilizer and DDIM do to jitter, FGD and BC.
+
+With the shipped tiny model, on the synthetic test split (210 clips, all sampled in one batch,
+seed 0 for every run so every run starts from the same x_T):
+
+* DDPM-500 with guidance 1.15 and naive, thresholding (t0 = 25) and smooth (quadratic,
+  t0 = 25) noise: jitter (mean joint acceleration and jerk), FGD and BC;
+* DDIM-50 (eta = 0) against DDPM-500 with smooth noise (the default sampler): at least 8x
+  faster, FGD within 25 %, BC within 0.05.
+
+Metrics as :func:`diffgesture_lite.evaluate.evaluate` computes them (FGD on the shipped pose
+auto-encoder's features, BC against librosa onsets, normalised by the training split's mean
+angle change). With ``--quick`` one test talk (21 clips) and 4 training talks are used.
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+from diffgesture_lite.data import SyntheticCoSpeech
+from diffgesture_lite.evaluate import sample_split
+from diffgesture_lite.metrics import (
+    DEFAULT_AE_PATH,
+    audio_beats,
+    beat_consistency,
+    diversity,
+    fgd,
+    jitter,
+    load_feature_extractor,
+    mean_angle_change,
+)
+
+from .common import Options, checkpoint_path, fmt, row, skipped, tiny_model
+
+GUIDANCE = 1.15
+SPEEDUP_TARGET = 8.0
+FGD_TARGET_PCT = 25.0
+BC_TARGET = 0.05
+RUNS = {  # name -> model.sample keywords
+    "naive": dict(noise="naive", sampler="ddpm"),
+    "thresholding": dict(noise="thresholding", t0=25, sampler="ddpm"),
+    "smooth": dict(noise="smooth", t0=25, schedule="quadratic", sampler="ddpm"),
+    "ddim50": dict(noise="smooth", sampler="ddim", steps=50, eta=0.0),
+}
+
+
+def run(opts: Options) -> dict:
+    ck = checkpoint_path(opts)
+    ae_path = opts.ae or DEFAULT_AE_PATH
+    if not ck.is_dir():
+        return skipped(f"no trained model at {ck} (make it with `python -m diffgesture_lite train`, "
+                       "or pass --model)")
+    try:
+        ae = load_feature_extractor(ae_path)
+    except FileNotFoundError as e:
+        return skipped(f"{e} (or pass --ae)")
+    model, which = tiny_model(opts, fresh_ok=False)
+    sk = model.cfg.skeleton
+    test = SyntheticCoSpeech("test", sk, n_talks=opts.pick(None, 1))
+    train = SyntheticCoSpeech("train", sk, n_talks=opts.pick(None, 4))
+    mc = mean_angle_change(train.dirs(train.poses).numpy(), sk)
+    onsets = audio_beats(test.audio.numpy())
+    real = ae.features(test.poses)
+
+    def score(poses: torch.Tensor) -> dict:
+        dirs = test.dirs(poses).numpy()
+        feat = ae.features(poses)
+        out = {"FGD": fgd(real, feat), "BC": beat_consistency(dirs, mc, onsets=onsets, skeleton=sk),
+               "Diversity": diversity(feat, generator=torch.Generator().manual_seed(0))}
+        out.update(jitter(dirs, sk))
+        return out
+
+    res = {"ground truth": score(test.poses)}
+    for name, kw in RUNS.items():
+        t = time.perf_counter()
+        poses = sample_split(model, test, seed=0, batch_size=len(test), guidance=GUIDANCE, **kw)
+        seconds = time.perf_counter() - t
+        res[name] = {**score(poses), "seconds": seconds}
+
+    def four(r: dict) -> str:
+        return " / ".join([fmt(r["acceleration"]), fmt(r["jerk"]), fmt(r["FGD"]), f"{r['BC']:.3f}"])
+
+    rows = []
+    for name in ("ground truth", "naive", "thresholding", "smooth"):
+        label = name if name == "ground truth" else f"DDPM-500, {name}"
+        rows.append(row(f"{label}: acceleration / jerk / FGD / BC", None, display=four(res[name])))
+    naive, smooth, ddim = res["naive"], res["smooth"], res["ddim50"]
+    rows.append(row("jerk, smooth / naive", smooth["jerk"] / naive["jerk"], "x"))
+    rows.append(row("DDIM-50: acceleration / jerk / FGD / BC", None, display=four(ddim)))
+    speedup = smooth["seconds"] / ddim["seconds"]
+    fgd_pct = 100 * abs(ddim["FGD"] - smooth["FGD"]) / smooth["FGD"]
+    bc_diff = abs(ddim["BC"] - smooth["BC"])
+    n = len(test)
+    rows.append(row("DDIM-50 speed-up over DDPM-500", speedup, "x", target=(">=", SPEEDUP_TARGET),
+                    note=f"{smooth['seconds']:.3g} s vs {ddim['seconds']:.3g} s for {n} clips"))
+    rows.append(row("DDIM-50 FGD vs DDPM-500 (smooth)", fgd_pct, "%", target=("<=", FGD_TARGET_PCT),
+                    note=f"{ddim['FGD']:.3g} vs {smooth['FGD']:.3g}"))
+    rows.append(row("DDIM-50 BC vs DDPM-500 (smooth)", bc_diff, "", target=("<=", BC_TARGET),
+                    target_text=f"<= {BC_TARGET}", note=f"|{ddim['BC']:.3f} - {smooth['BC']:.3f}|"))
+    return {
+        "settings": {"model": which, "feature_extractor": str(ae_path), "clips": n, "seed": 0,
+                     "guidance": GUIDANCE, "runs": {k: {a: str(b) for a, b in v.items()} for k, v in RUNS.items()},
+                     "threads": torch.get_num_threads(), "timing": "one run of each (all clips in one batch)"},
+        "measurements": {"metrics": res, "ddim_speedup": speedup, "ddim_fgd_rel_diff_pct": fgd_pct,
+                         "ddim_bc_abs_diff": bc_diff},
+        "rows": rows,
+    }

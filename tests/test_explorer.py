@@ -1,0 +1,292 @@
+"""The sampling explorer: its plain functions, the widget driven programmatically, and that an
+exception inside a widget callback (which ipywidgets' ``interactive`` swallows) is surfaced."""
+
+import datetime
+import io
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.io import wavfile
+
+from diffgesture_lite import explorer as E
+from diffgesture_lite.data import AUDIO_LEN, FPS, SR, make_talk
+from diffgesture_lite.metrics import beat_consistency
+from diffgesture_lite.stabilizer import STRATEGIES, make_strategy
+
+T50 = 50  # the tiny50 fixture's diffusion steps
+
+
+@pytest.fixture(scope="module")
+def mean_change():
+    return E.train_mean_change("ted_gesture")
+
+
+@pytest.fixture(scope="module")
+def talk_audio():
+    """5 s of a synthetic test talk: speech-like audio for uploads."""
+    return make_talk(3, "test", seconds=6.0).audio[: 5 * SR]
+
+
+def _wav_bytes(audio, sr=SR) -> bytes:
+    buf = io.BytesIO()
+    wavfile.write(buf, sr, (np.clip(audio, -1, 1) * 32767).astype(np.int16))
+    return buf.getvalue()
+
+
+@pytest.fixture(scope="module")
+def explorer(tiny50, test_split, mean_change):
+    return E.Explorer(tiny50, test_split=test_split, mean_change=mean_change, n_noise_samples=200,
+                      animate=False)
+
+
+# ----------------------------------------------------------------------------------------------
+# validation
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(strategy="jittery"), "unknown noise strategy"),
+    (dict(schedule="cubic"), "unknown smooth-sampling schedule"),
+    (dict(t0=-1), "t0 must be an integer in 0..50"),
+    (dict(t0=T50 + 1), "t0 must be an integer in 0..50"),
+    (dict(t0=2.5), "t0 must be an integer"),
+    (dict(strategy="smooth", t0=0), "needs t0 >= 1"),
+    (dict(guidance=-0.5), "guidance scale must be a finite number >= 0"),
+    (dict(guidance=float("nan")), "guidance scale"),
+    (dict(sampler="euler"), "unknown sampler"),
+    (dict(sampler="ddim", steps=T50 + 1), "DDIM steps must be an integer in 1..50"),
+    (dict(sampler="ddim", steps=0), "DDIM steps"),
+    (dict(sampler="ddim", eta=-1.0), "eta must be"),
+])
+def test_check_sampling_rejects_bad_settings(tiny50, kw, match):
+    with pytest.raises(ValueError, match=match):
+        E.check_sampling(tiny50, **kw)
+
+
+def test_check_sampling_returns_the_strategy(tiny50):
+    s = E.check_sampling(tiny50, "smooth", t0=10, schedule="linear")
+    np.testing.assert_allclose(s.correlation(), [s.sigma_a1(t) ** 2 for t in range(T50 + 1)])
+    assert s.sigma_a1(0) == 1.0 and s.sigma_a1(10) == 0.0
+    assert E.check_sampling(tiny50, "thresholding", t0=0).sigma_a1(1) == 0.0  # t0 = 0 is allowed here
+    # DDPM ignores the DDIM step count, so an out-of-range one is no error there
+    assert E.check_sampling(tiny50, "naive", sampler="ddpm", steps=10 ** 6).name == "naive"
+
+
+def test_noise_steps():
+    assert list(E.noise_steps(T50, "ddpm")) == list(range(T50, 1, -1))
+    assert len(E.noise_steps(T50, "ddim", steps=10, eta=0.0)) == 0  # deterministic DDIM draws none
+    ts = E.noise_steps(500, "ddim", steps=50, eta=1.0)
+    assert len(ts) == 49 and ts.max() == 500 and ts.min() > 1 and np.all(np.diff(ts) < 0)
+
+
+# ----------------------------------------------------------------------------------------------
+# generation and metrics
+# ----------------------------------------------------------------------------------------------
+
+
+def test_generate_clip_shapes_and_determinism(tiny50, test_split):
+    item = test_split[7]
+    kw = dict(seed_poses=item["poses"][:4], strategy="smooth", t0=20, sampler="ddim", steps=10, eta=1.0)
+    a = E.generate_clip(tiny50, item["audio"], seed=3, **kw)
+    assert a["poses"].shape == a["dirs"].shape == (34, 27)
+    norms = np.linalg.norm(a["dirs"].reshape(34, 9, 3), axis=-1)
+    np.testing.assert_allclose(norms, 1.0, atol=1e-5)                          # unit bone directions
+    assert a["seconds"] > 0 and np.isfinite(a["poses"]).all()
+    b = E.generate_clip(tiny50, item["audio"], seed=3, **kw)
+    np.testing.assert_array_equal(a["poses"], b["poses"])                      # same seed, same clip
+    c = E.generate_clip(tiny50, item["audio"], seed=4, **kw)
+    assert np.abs(a["poses"] - c["poses"]).max() > 1e-3
+    naive = E.generate_clip(tiny50, item["audio"], seed=3, **(kw | dict(strategy="naive")))
+    assert np.abs(a["poses"] - naive["poses"]).max() > 1e-3                    # the strategy matters...
+    kw0 = kw | dict(eta=0.0)
+    np.testing.assert_allclose(E.generate_clip(tiny50, item["audio"], seed=3, **kw0)["poses"],
+                               E.generate_clip(tiny50, item["audio"], seed=3, **(kw0 | dict(strategy="naive")))["poses"],
+                               atol=1e-6)                                     # ...except in deterministic DDIM
+
+
+def test_generate_clip_short_and_long_audio(tiny50, talk_audio):
+    short = E.generate_clip(tiny50, talk_audio[: SR // 2], sampler="ddim", steps=5)   # padded to one clip
+    assert short["dirs"].shape == (34, 27)
+    long = E.generate_clip(tiny50, talk_audio, sampler="ddim", steps=5)               # generate_long
+    assert long["dirs"].shape == (int(len(talk_audio) / SR * FPS), 27)
+    with pytest.raises(ValueError, match="1-D float waveform"):
+        E.generate_clip(tiny50, np.zeros((2, AUDIO_LEN), np.float32))
+    with pytest.raises(ValueError, match="seed_poses must have shape"):
+        E.generate_clip(tiny50, talk_audio[:AUDIO_LEN], seed_poses=torch.zeros(3, 27))
+    with pytest.raises(ValueError, match="seed must be"):
+        E.generate_clip(tiny50, talk_audio[:AUDIO_LEN], seed=-1)
+
+
+def test_clip_metrics(test_split, mean_change):
+    item = test_split[20]
+    truth = test_split.dirs(item["poses"]).numpy()
+    audio = item["audio"].numpy()
+    m = E.clip_metrics(truth, mean_change, audio=audio)
+    assert m["bc_defined"] and 0.0 <= m["bc"] <= 1.0
+    assert m["n_audio_beats"] > 0 and m["n_motion_beats"] > 0
+    assert math.isfinite(m["acceleration"]) and math.isfinite(m["jerk"]) and m["jerk"] > 0
+    same = E.clip_metrics(truth, mean_change, onsets=m["onsets"])
+    assert same["bc"] == m["bc"] == beat_consistency(truth[None], mean_change, onsets=[m["onsets"]])
+    frozen = E.clip_metrics(np.repeat(truth[:1], 34, 0), mean_change, onsets=m["onsets"])
+    assert not frozen["bc_defined"] and math.isnan(frozen["bc"]) and frozen["jerk"] == 0.0
+    with pytest.raises(ValueError, match="exactly one of"):
+        E.clip_metrics(truth, mean_change)
+    assert mean_change.shape == (len(test_split.skeleton.bc_bone_pairs),) and (mean_change > 0).all()
+
+
+@pytest.mark.parametrize("name", STRATEGIES)
+def test_noise_correlation_matches_sigma_a1_squared(name):
+    s = make_strategy(name, t0=20, schedule="quadratic", num_steps=T50)
+    c = E.noise_correlation(s, n_samples=400, n_channels=27, generator=torch.Generator().manual_seed(0))
+    np.testing.assert_allclose(c["predicted"], [s.sigma_a1(t) ** 2 for t in range(T50 + 1)])
+    pred = c["predicted"][c["t_empirical"]]
+    assert len(c["t_empirical"]) > 10
+    assert np.all(np.abs(c["empirical"] - pred) <= 5 * c["se"] + 1e-9)       # 5 standard errors
+    empty = E.noise_correlation(s, n_samples=0)
+    assert len(empty["empirical"]) == 0 and len(empty["predicted"]) == T50 + 1
+
+
+def test_figures(test_split, mean_change):
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation
+
+    s = make_strategy("smooth", t0=20, num_steps=T50)
+    fig = E.noise_correlation_figure(s, E.noise_correlation(s, n_samples=50), used_t=E.noise_steps(T50))
+    ax = fig.axes[0]
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), s.correlation()[1:])  # the curve is sigma_a1^2
+    plt.close(fig)
+    truth = test_split.dirs(test_split.poses[0]).numpy()
+    fig = E.render_clip(truth, truth=truth, onsets=[0.5], kind="still", mean_change=mean_change)
+    assert len(fig.axes) == 13                                              # 2 x 6 poses + timeline
+    plt.close(fig)
+    anim = E.render_clip(truth[:5], truth=truth[:5], kind="animation")
+    assert isinstance(anim, FuncAnimation)
+    assert "<script" in E.animation_html(anim)
+    with pytest.raises(ValueError, match="kind must be"):
+        E.render_clip(truth, kind="gif")
+
+
+# ----------------------------------------------------------------------------------------------
+# uploads
+# ----------------------------------------------------------------------------------------------
+
+
+def test_decode_upload(talk_audio):
+    raw = _wav_bytes(talk_audio)
+    a = E.decode_upload(raw)
+    assert a.dtype == np.float32 and a.shape == talk_audio.shape
+    np.testing.assert_allclose(a, np.clip(talk_audio, -1, 1), atol=2e-4)       # int16 quantisation
+    entry = {"name": "talk.wav", "type": "audio/wav", "size": len(raw), "content": memoryview(raw)}
+    np.testing.assert_array_equal(E.decode_upload((entry,)), a)               # a FileUpload value
+    resampled = E.decode_upload(_wav_bytes(talk_audio[: 2 * SR], sr=8000))    # 4 s at 8 kHz
+    assert abs(len(resampled) - 4 * SR) <= 2
+    assert len(E.decode_upload(raw, max_seconds=1.0)) == SR
+    clip = E.fit_clip(a)
+    assert clip.shape == (AUDIO_LEN,) and np.array_equal(clip, a[:AUDIO_LEN])
+    padded = E.fit_clip(a[:100])
+    assert padded.shape == (AUDIO_LEN,) and not padded[100:].any()
+
+
+@pytest.mark.parametrize("data, match", [
+    (b"this is not a wav file at all" * 40, "not audio"),
+    (b"", "empty"),
+    (_wav_bytes(np.zeros(SR, np.float32)), "silent"),
+    (("a", "b"), "one audio file"),
+    (12, "must be bytes"),
+])
+def test_decode_upload_rejects_non_audio(data, match):
+    with pytest.raises(ValueError, match=match):
+        E.decode_upload(data)
+
+
+# ----------------------------------------------------------------------------------------------
+# the explorer and its widget
+# ----------------------------------------------------------------------------------------------
+
+
+def test_explorer_update(explorer, talk_audio):
+    r = explorer.update(strategy="thresholding", t0=10, window=3, sampler="ddim", steps=10, seed=1)
+    assert r["dirs"].shape == r["truth"].shape == (34, 27)
+    assert set(r["metrics"]) == {"generated", "ground_truth"}
+    assert r["audio"].shape == (int(math.ceil(34 / FPS * SR)),)
+    np.testing.assert_allclose(r["correlation"]["predicted"], r["strategy"].correlation())
+    assert explorer.settings["t0"] == 10 and explorer.result is r
+    with pytest.raises(ValueError, match="unknown explorer setting"):
+        explorer.update(temperature=2)
+    with pytest.raises(ValueError, match="test window"):
+        explorer.update(window=len(explorer.test))
+    explorer.upload_audio = None
+    with pytest.raises(ValueError, match="no audio uploaded"):
+        explorer.update(source="upload")
+    explorer.load_upload(_wav_bytes(talk_audio), name="talk.wav")
+    up = explorer.update(source="upload", long_audio=False)
+    assert up["truth"] is None and up["dirs"].shape == (34, 27) and "ground_truth" not in up["metrics"]
+    long = explorer.update(source="upload", long_audio=True)
+    assert long["dirs"].shape == (75, 27)
+    explorer.update(source="test", long_audio=False)
+
+
+def test_widget_builds_and_follows_the_controls(tiny50, test_split, mean_change):
+    import ipywidgets as W
+
+    w = E.build_explorer(tiny50, test_split=test_split, mean_change=mean_change, n_noise_samples=0,
+                         animate=False, steps=10)
+    ex = w.explorer
+    assert isinstance(w, W.Widget) and ex.last_error is None
+    assert ex.result is not None and ex.result["settings"]["strategy"] == "smooth"   # built = ran once
+    ex.controls["strategy"].value = "naive"             # as a user would: interactive's observer runs
+    ex.check()
+    assert ex.result["settings"]["strategy"] == "naive" and ex.controls["schedule"].disabled
+    naive = ex.result["poses"]
+    smooth = ex.set_controls(strategy="smooth", schedule="quadratic")["poses"]
+    assert np.abs(naive - smooth).max() > 1e-3           # same seed, different noise strategy
+    again = ex.set_controls(seed=5)["poses"]
+    back = ex.set_controls(seed=0)["poses"]
+    assert np.abs(again - back).max() > 1e-3
+    np.testing.assert_array_equal(back, smooth)          # the same seed gives the same clip
+    ex.set_controls(sampler="ddpm")
+    assert ex.controls["steps"].disabled and ex.result["settings"]["sampler"] == "ddpm"
+    with pytest.raises(ValueError, match="t0 must be"):  # checked before a slider could clamp it
+        ex.set_controls(t0=T50 + 5)
+    assert ex.controls["t0"].value != T50 + 5
+
+
+def test_widget_upload(tiny50, test_split, mean_change, talk_audio):
+    ex = E.Explorer(tiny50, test_split=test_split, mean_change=mean_change, n_noise_samples=0,
+                    animate=False, steps=5)
+    ex.build()
+    raw = _wav_bytes(talk_audio[:SR])
+    ex.upload_widget.value = ({"name": "hello.wav", "type": "audio/wav", "size": len(raw), "content": memoryview(raw),
+                               "last_modified": datetime.datetime.now(datetime.timezone.utc)},)
+    ex.check()
+    assert ex.controls["source"].value == "upload" and ex.result["truth"] is None
+    assert ex.upload_name == "hello.wav" and "hello.wav" in ex.result["label"]
+    bad = b"not audio" * 100
+    with pytest.raises(ValueError, match="not audio"):
+        ex.upload_widget.value = ({"name": "x.wav", "type": "audio/wav", "size": len(bad), "content": memoryview(bad),
+                                   "last_modified": datetime.datetime.now(datetime.timezone.utc)},)
+    with pytest.raises(ValueError, match="not audio"):
+        ex.check()                                       # recorded as well
+
+
+def test_failing_callback_is_surfaced(tiny50, test_split, mean_change, monkeypatch):
+    ex = E.Explorer(tiny50, test_split=test_split, mean_change=mean_change, n_noise_samples=0,
+                    animate=False, steps=5)
+    ex.build()
+    ex.check()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("generator exploded")
+
+    monkeypatch.setattr(E, "generate_clip", broken)
+    ex.controls["seed"].value = 9          # interactive catches the exception here and only logs it
+    assert isinstance(ex.last_error, RuntimeError) and ex.result is None
+    with pytest.raises(RuntimeError, match="generator exploded"):
+        ex.check()
+    assert ex.last_error is None
+    with pytest.raises(RuntimeError, match="generator exploded"):
+        ex.set_controls(seed=10)           # the programmatic update raises it directly
+    monkeypatch.undo()
+    assert ex.set_controls(seed=11)["settings"]["seed"] == 11
