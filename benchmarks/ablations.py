@@ -1,95 +1,9 @@
-"""The supplementary's ablations at tiny scale: Table 2 (context) and Table 3 (backbone).
-
-Every run trains the tiny preset for the same number of steps (same batch, seed and data), then
-is evaluated on the synthetic test split with guidance 1.15 and DDIM-50 (deterministic, eta = 0;
-ten times cheaper than DDPM-500, which matters for ten runs on a CPU). Results go to ``benchmarks/results/ablations.json``; a run already there with
-the same budget is not repeated (so the script can be resumed).
+"""Run the supplementary's ablations (Tables 2 and 3) at tiny scale; see diffgesture_lite.ablations.
 
     python -m benchmarks.ablations [--steps 1000] [--only 100 010 gru ...]
 """
 
-from __future__ import annotations
-
-import argparse
-import json
-import time
-from pathlib import Path
-
-import torch
-
-from diffgesture_lite import DiffGesture, SyntheticCoSpeech, preset
-from diffgesture_lite.evaluate import evaluate
-from diffgesture_lite.metrics import load_feature_extractor
-from diffgesture_lite.train import train
-
-OUT = Path(__file__).resolve().parent / "results" / "ablations.json"
-CONTEXTS = ("000", "001", "010", "100", "011", "101", "110", "111")
-BACKBONES = ("gru", "conv")
-
-# the paper's numbers (TED Gesture) for the notebook's side-by-side
-PAPER_TABLE2 = {  # audio/text/speaker -> FGD, BC, Diversity
-    "000": (12.542, 0.745, 92.536), "001": (10.275, 0.760, 91.925), "010": (3.474, 0.704, 103.546),
-    "100": (1.506, 0.699, 106.722), "011": (3.462, 0.695, 102.378), "101": (1.999, 0.671, 106.227),
-    "110": (2.685, 0.726, 101.986), "111": (2.637, 0.710, 101.861)}
-PAPER_TABLE3 = {"conv": (70.523, 0.467, 45.89), "gru": (14.343, 0.658, 98.472), "transformer": (1.506, 0.699, 106.722)}
-
-
-def run_name(context: str, backbone: str) -> str:
-    return f"{backbone}-{context}"
-
-
-def config_for(context: str, backbone: str):
-    return preset("tiny", backbone=backbone, use_audio=context[0] == "1", use_text=context[1] == "1",
-                  use_speaker=context[2] == "1")
-
-
-def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) -> dict:
-    cfg = config_for(context, backbone)
-    torch.manual_seed(seed)
-    model = DiffGesture(cfg)
-    hist = train(model, data["train"], data["val"], steps=steps, batch_size=32, seed=seed, val_every=steps,
-                 progress=False)
-    t = time.perf_counter()
-    res = evaluate(model, data["test"], data["train"], ae, controls=False, seed=seed, sampler="ddim", steps=50)
-    row = res["rows"]["DiffGesture (tiny)"]
-    return {"context": context, "backbone": backbone, "steps": steps, "seed": seed,
-            "n_parameters": model.n_parameters(), "train_seconds": round(hist["seconds"], 1),
-            "eval_seconds": round(time.perf_counter() - t, 1), "val_loss": hist["val_loss"][-1],
-            "metrics": row, "ground_truth": res["rows"]["ground truth"], "sampler": "ddim-50",
-            "torch": torch.__version__, "threads": torch.get_num_threads()}
-
-
-def runs(only=None) -> list[tuple[str, str]]:
-    todo = [(c, "transformer") for c in CONTEXTS] + [("100", b) for b in BACKBONES]
-    if only:
-        todo = [(c, b) for c, b in todo if c in only or b in only or run_name(c, b) in only]
-    return todo
-
-
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--only", nargs="*", default=None, help="contexts (e.g. 010), backbones, or run names")
-    p.add_argument("--out", type=Path, default=OUT)
-    args = p.parse_args(argv)
-    results = json.loads(args.out.read_text()) if args.out.exists() else {}
-    data = {s: SyntheticCoSpeech(s) for s in ("train", "val", "test")}
-    ae = load_feature_extractor()
-    for context, backbone in runs(args.only):
-        name = run_name(context, backbone)
-        if name in results and results[name]["steps"] == args.steps and results[name]["seed"] == args.seed:
-            print(f"{name}: done already")
-            continue
-        t = time.perf_counter()
-        results[name] = run_one(context, backbone, args.steps, args.seed, data, ae)
-        m = results[name]["metrics"]
-        print(f"{name}: FGD {m['FGD']:.3f} BC {m['BC']:.3f} Div {m['Diversity']:.2f} ({time.perf_counter() - t:.0f} s)",
-              flush=True)
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2))
-    return results
-
+from diffgesture_lite.ablations import main
 
 if __name__ == "__main__":
     main()
