@@ -357,3 +357,8 @@ def update_readme(path: Path = README) -> None:
     results = load_results(quick=False)
     text = results_table(results) if results else "(not yet generated)"
     write_between_markers(path, MARKER, text)
+    timed = next((r for r in results if r["benchmark"] == "notebooks"), None)
+    if timed is not None:
+        from .notebooks import course_table
+
+        write_between_markers(path, "notebooks", course_table(timed))
