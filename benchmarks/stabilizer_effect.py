@@ -6,7 +6,8 @@ seed 0 for every run so every run starts from the same x_T):
 * DDPM-500 with guidance 1.15 and naive, thresholding (t0 = 25) and smooth (quadratic,
   t0 = 25) noise: jitter (mean joint acceleration and jerk), FGD and BC;
 * DDIM-50 (eta = 0) against DDPM-500 with smooth noise (the default sampler): at least 8x
-  faster, FGD within 25 %, BC within 0.05.
+  faster, FGD within 25 %, BC within 0.05; and DDIM-50 with eta = 1 (noise through the strategy)
+  on the same metrics.
 
 Metrics as :func:`diffgesture_lite.evaluate.evaluate` computes them (FGD on the shipped pose
 auto-encoder's features, BC against librosa onsets, normalised by the training split's mean
@@ -20,17 +21,8 @@ import time
 import torch
 
 from diffgesture_lite.data import SyntheticCoSpeech
-from diffgesture_lite.evaluate import sample_split
-from diffgesture_lite.metrics import (
-    DEFAULT_AE_PATH,
-    audio_beats,
-    beat_consistency,
-    diversity,
-    fgd,
-    jitter,
-    load_feature_extractor,
-    mean_angle_change,
-)
+from diffgesture_lite.evaluate import make_scorer, sample_split
+from diffgesture_lite.metrics import DEFAULT_AE_PATH, load_feature_extractor
 
 from .common import Options, checkpoint_path, fmt, row, skipped, tiny_model
 
@@ -43,6 +35,7 @@ RUNS = {  # name -> model.sample keywords
     "thresholding": dict(noise="thresholding", t0=25, sampler="ddpm"),
     "smooth": dict(noise="smooth", t0=25, schedule="quadratic", sampler="ddpm"),
     "ddim50": dict(noise="smooth", sampler="ddim", steps=50, eta=0.0),
+    "ddim50_eta1": dict(noise="smooth", sampler="ddim", steps=50, eta=1.0),
 }
 
 
@@ -60,17 +53,7 @@ def run(opts: Options) -> dict:
     sk = model.cfg.skeleton
     test = SyntheticCoSpeech("test", sk, n_talks=opts.pick(None, 1))
     train = SyntheticCoSpeech("train", sk, n_talks=opts.pick(None, 4))
-    mc = mean_angle_change(train.dirs(train.poses).numpy(), sk)
-    onsets = audio_beats(test.audio.numpy())
-    real = ae.features(test.poses)
-
-    def score(poses: torch.Tensor) -> dict:
-        dirs = test.dirs(poses).numpy()
-        feat = ae.features(poses)
-        out = {"FGD": fgd(real, feat), "BC": beat_consistency(dirs, mc, onsets=onsets, skeleton=sk),
-               "Diversity": diversity(feat, generator=torch.Generator().manual_seed(0))}
-        out.update(jitter(dirs, sk))
-        return out
+    score = make_scorer(test, train, ae, seed=0)
 
     res = {"ground truth": score(test.poses)}
     for name, kw in RUNS.items():
@@ -88,7 +71,8 @@ def run(opts: Options) -> dict:
         rows.append(row(f"{label}: acceleration / jerk / FGD / BC", None, display=four(res[name])))
     naive, smooth, ddim = res["naive"], res["smooth"], res["ddim50"]
     rows.append(row("jerk, smooth / naive", smooth["jerk"] / naive["jerk"], "x"))
-    rows.append(row("DDIM-50: acceleration / jerk / FGD / BC", None, display=four(ddim)))
+    rows.append(row("DDIM-50 (eta 0): acceleration / jerk / FGD / BC", None, display=four(ddim)))
+    rows.append(row("DDIM-50 (eta 1): acceleration / jerk / FGD / BC", None, display=four(res["ddim50_eta1"])))
     speedup = smooth["seconds"] / ddim["seconds"]
     fgd_pct = 100 * abs(ddim["FGD"] - smooth["FGD"]) / smooth["FGD"]
     bc_diff = abs(ddim["BC"] - smooth["BC"])

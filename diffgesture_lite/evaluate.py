@@ -27,7 +27,7 @@ from .metrics import (
     mean_angle_change,
 )
 
-__all__ = ["evaluate", "results_table", "write_between_markers", "sample_split"]
+__all__ = ["evaluate", "make_scorer", "results_table", "write_between_markers", "sample_split"]
 
 
 def sample_split(model, ds: SyntheticCoSpeech, audio=None, unconditional: bool = False, seed: int = 0,
@@ -45,16 +45,11 @@ def sample_split(model, ds: SyntheticCoSpeech, audio=None, unconditional: bool =
     return torch.cat(out)
 
 
-def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: SyntheticCoSpeech | None = None,
-             ae=None, controls: bool = True, seed: int = 0, **sample_kw) -> dict:
-    """Metrics of ground truth, the model and (with ``controls``) the two controls.
-
-    ``sample_kw`` go to :meth:`DiffGesture.sample` (noise, t0, guidance, sampler, steps).
-    """
-    sk = model.cfg.skeleton
-    test_ds = test_ds or SyntheticCoSpeech("test", sk)
-    train_ds = train_ds or SyntheticCoSpeech("train", sk)
-    ae = ae or load_feature_extractor()
+def make_scorer(test_ds: SyntheticCoSpeech, train_ds: SyntheticCoSpeech, ae, seed: int = 0):
+    """``score(poses (W, 34, C), seconds=None) -> {FGD, BC, Diversity, acceleration, jerk}`` for
+    clips generated for the windows of ``test_ds``. Onsets, real features and BC's normaliser
+    (from ``train_ds``) are computed once."""
+    sk = test_ds.skeleton
     mc = mean_angle_change(train_ds.dirs(train_ds.poses).numpy(), sk)
     onsets = audio_beats(test_ds.audio.numpy())
     real_feat = ae.features(test_ds.poses)
@@ -69,6 +64,18 @@ def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: Syntheti
             row["seconds"] = round(seconds, 1)
         return row
 
+    return score
+
+
+def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: SyntheticCoSpeech | None = None,
+             ae=None, controls: bool = True, seed: int = 0, **sample_kw) -> dict:
+    """Metrics of ground truth, the model and (with ``controls``) the two controls.
+
+    ``sample_kw`` go to :meth:`DiffGesture.sample` (noise, t0, guidance, sampler, steps).
+    """
+    sk = model.cfg.skeleton
+    test_ds = test_ds or SyntheticCoSpeech("test", sk)
+    score = make_scorer(test_ds, train_ds or SyntheticCoSpeech("train", sk), ae or load_feature_extractor(), seed)
     rows = {"ground truth": score(test_ds.poses)}
     runs = {"DiffGesture (tiny)": {}}
     if controls:

@@ -136,3 +136,23 @@ def test_pose_autoencoder_learns_and_round_trips(tmp_path):
 def test_shipped_feature_extractor_loads():
     ae = load_feature_extractor()
     assert ae.latent == 32 and ae.pose_dim == 27
+
+
+def test_scorer_gives_zero_fgd_for_the_ground_truth_and_markers_are_replaced(tmp_path):
+    from diffgesture_lite.data import SyntheticCoSpeech
+    from diffgesture_lite.evaluate import make_scorer, results_table, write_between_markers
+
+    test, train = SyntheticCoSpeech("test", n_talks=1), SyntheticCoSpeech("train", n_talks=2)
+    score = make_scorer(test, train, load_feature_extractor())
+    gt = score(test.poses)
+    assert abs(gt["FGD"]) < 1e-6 and 0 < gt["BC"] <= 1 and gt["Diversity"] > 0
+    noisy = score(test.poses + 0.1 * torch.randn(test.poses.shape, generator=torch.Generator().manual_seed(0)))
+    assert noisy["FGD"] > 0.01 and noisy["acceleration"] > gt["acceleration"]
+    table = results_table({"rows": {"ground truth": gt, "noisy": noisy}})
+    assert table.count("\n") == 3 and "| noisy |" in table
+    readme = tmp_path / "R.md"
+    readme.write_text("a\n<!-- results:start -->\nold\n<!-- results:end -->\nb\n")
+    write_between_markers(readme, "results", table)
+    assert "old" not in readme.read_text() and "| noisy |" in readme.read_text() and readme.read_text().endswith("b\n")
+    with pytest.raises(ValueError, match="markers"):
+        write_between_markers(readme, "nothing", table)
