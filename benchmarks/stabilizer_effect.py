@@ -73,21 +73,24 @@ def run(opts: Options) -> dict:
     rows.append(row("jerk, smooth / naive", smooth["jerk"] / naive["jerk"], "x"))
     rows.append(row("DDIM-50 (eta 0): acceleration / jerk / FGD / BC", None, display=four(ddim)))
     rows.append(row("DDIM-50 (eta 1): acceleration / jerk / FGD / BC", None, display=four(res["ddim50_eta1"])))
-    speedup = smooth["seconds"] / ddim["seconds"]
-    fgd_pct = 100 * abs(ddim["FGD"] - smooth["FGD"]) / smooth["FGD"]
-    bc_diff = abs(ddim["BC"] - smooth["BC"])
     n = len(test)
-    rows.append(row("DDIM-50 speed-up over DDPM-500", speedup, "x", target=(">=", SPEEDUP_TARGET),
-                    note=f"{smooth['seconds']:.3g} s vs {ddim['seconds']:.3g} s for {n} clips"))
-    rows.append(row("DDIM-50 FGD vs DDPM-500 (smooth)", fgd_pct, "%", target=("<=", FGD_TARGET_PCT),
-                    note=f"{ddim['FGD']:.3g} vs {smooth['FGD']:.3g}"))
-    rows.append(row("DDIM-50 BC vs DDPM-500 (smooth)", bc_diff, "", target=("<=", BC_TARGET),
-                    target_text=f"<= {BC_TARGET}", note=f"|{ddim['BC']:.3f} - {smooth['BC']:.3f}|"))
+    compared = {}
+    for key, label in (("ddim50", "DDIM-50 (eta 0)"), ("ddim50_eta1", "DDIM-50 (eta 1)")):
+        d = res[key]
+        speedup = smooth["seconds"] / d["seconds"]
+        fgd_pct = 100 * abs(d["FGD"] - smooth["FGD"]) / smooth["FGD"]
+        bc_diff = abs(d["BC"] - smooth["BC"])
+        compared[key] = {"speedup": speedup, "fgd_rel_diff_pct": fgd_pct, "bc_abs_diff": bc_diff}
+        rows.append(row(f"{label} speed-up over DDPM-500", speedup, "x", target=(">=", SPEEDUP_TARGET),
+                        note=f"{smooth['seconds']:.3g} s vs {d['seconds']:.3g} s for {n} clips"))
+        rows.append(row(f"{label} FGD vs DDPM-500 (smooth)", fgd_pct, "%", target=("<=", FGD_TARGET_PCT),
+                        note=f"{d['FGD']:.3g} vs {smooth['FGD']:.3g}"))
+        rows.append(row(f"{label} BC vs DDPM-500 (smooth)", bc_diff, "", target=("<=", BC_TARGET),
+                        target_text=f"<= {BC_TARGET}", note=f"|{d['BC']:.3f} - {smooth['BC']:.3f}|"))
     return {
         "settings": {"model": which, "feature_extractor": str(ae_path), "clips": n, "seed": 0,
                      "guidance": GUIDANCE, "runs": {k: {a: str(b) for a, b in v.items()} for k, v in RUNS.items()},
                      "threads": torch.get_num_threads(), "timing": "one run of each (all clips in one batch)"},
-        "measurements": {"metrics": res, "ddim_speedup": speedup, "ddim_fgd_rel_diff_pct": fgd_pct,
-                         "ddim_bc_abs_diff": bc_diff},
+        "measurements": {"metrics": res, "ddim_vs_ddpm": compared},
         "rows": rows,
     }
