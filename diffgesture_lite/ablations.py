@@ -1,8 +1,8 @@
 """The supplementary's ablations at tiny scale: Table 2 (context) and Table 3 (backbone).
 
 Every run trains the tiny preset for the same number of steps (same batch, seed and data), then
-is evaluated on the synthetic test split with guidance 1.15 and DDIM-50 (deterministic, eta = 0;
-ten times cheaper than DDPM-500, which matters for ten runs on a CPU). Results go to ``benchmarks/results/ablations.json``; a run already there with
+is evaluated like the shipped model: on the synthetic test split with DDPM-500, smooth sampling
+(the authors' quadratic schedule, t0 = 25) and guidance 1.15. Results go to ``benchmarks/results/ablations.json``; a run already there with
 the same budget is not repeated (so the script can be resumed).
 
     python -m benchmarks.ablations [--steps 1000] [--only 100 010 gru ...]
@@ -27,9 +27,11 @@ from .model import DiffGesture
 from .train import train
 
 __all__ = ["CONTEXTS", "BACKBONES", "PAPER_TABLE2", "PAPER_TABLE3", "RESULTS", "run_name", "config_for",
-           "run_one", "runs", "load_results", "main"]
+           "run_one", "runs", "load_results", "main", "EVAL_SAMPLING", "SAMPLER_NAME"]
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "ablations.json"
+EVAL_SAMPLING = dict(sampler="ddpm", noise="smooth", t0=25, schedule="quadratic", guidance=1.15)
+SAMPLER_NAME = "ddpm-500, smooth t0=25, guidance 1.15"
 CONTEXTS = ("000", "001", "010", "100", "011", "101", "110", "111")
 BACKBONES = ("gru", "conv")
 
@@ -57,12 +59,12 @@ def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) 
     hist = train(model, data["train"], data["val"], steps=steps, batch_size=32, seed=seed, val_every=steps,
                  progress=False)
     t = time.perf_counter()
-    res = evaluate(model, data["test"], data["train"], ae, controls=False, seed=seed, sampler="ddim", steps=50)
+    res = evaluate(model, data["test"], data["train"], ae, controls=False, seed=seed, **EVAL_SAMPLING)
     row = res["rows"]["DiffGesture (tiny)"]
     return {"context": context, "backbone": backbone, "steps": steps, "seed": seed,
             "n_parameters": model.n_parameters(), "train_seconds": round(hist["seconds"], 1),
             "eval_seconds": round(time.perf_counter() - t, 1), "val_loss": hist["val_loss"][-1],
-            "metrics": row, "ground_truth": res["rows"]["ground truth"], "sampler": "ddim-50",
+            "metrics": row, "ground_truth": res["rows"]["ground truth"], "sampler": SAMPLER_NAME,
             "torch": torch.__version__, "threads": torch.get_num_threads()}
 
 
@@ -93,7 +95,8 @@ def main(argv=None) -> dict:
     ae = load_feature_extractor()
     for context, backbone in runs(args.only):
         name = run_name(context, backbone)
-        if name in results and results[name]["steps"] == args.steps and results[name]["seed"] == args.seed:
+        done = results.get(name, {})
+        if (done.get("steps"), done.get("seed"), done.get("sampler")) == (args.steps, args.seed, SAMPLER_NAME):
             print(f"{name}: done already")
             continue
         t = time.perf_counter()
