@@ -161,7 +161,7 @@ def cmd_demo(args) -> dict:
     import numpy as np
 
     from .data import FPS, SR, make_talk
-    from .metrics import audio_beats, beat_consistency, jitter, mean_angle_change
+    from .metrics import audio_beats, beat_consistency, jitter, train_mean_change
     from .skeleton import dirs_to_joints
 
     t_all = time.perf_counter()
@@ -171,9 +171,7 @@ def cmd_demo(args) -> dict:
     talk = make_talk(args.talk, "test", sk, seconds=args.seconds)
     audio = talk.audio[: int(talk.seconds * SR)]
     dirs, seconds = _generate(model, audio, args)
-    from .data import SyntheticCoSpeech
-    tr = SyntheticCoSpeech("train", sk)
-    mc = mean_angle_change(tr.dirs(tr.poses).numpy(), sk)
+    mc = train_mean_change(sk)
     onsets = audio_beats(audio)[0]
     T = len(dirs)
     report = {

@@ -32,7 +32,6 @@ therefore records the exception in ``explorer.last_error`` before re-raising it,
 from __future__ import annotations
 
 import contextlib
-import functools
 import html
 import math
 import os
@@ -44,6 +43,7 @@ import numpy as np
 import torch
 
 from .data import AUDIO_LEN, FPS, SR, SyntheticCoSpeech, train_mean_dir
+from .metrics import train_mean_change  # re-exported: the explorer's BC normaliser
 from .model import SAMPLERS
 from .skeleton import Skeleton, dirs_to_joints, get_skeleton, normalize_dirs
 from .stabilizer import SCHEDULES, STRATEGIES, NoiseStrategy, Smooth, make_strategy
@@ -134,20 +134,6 @@ def model_mean_dir(model) -> torch.Tensor:
     return torch.as_tensor(m, dtype=torch.float32) if m is not None else train_mean_dir(model.cfg.skeleton)
 
 
-@functools.lru_cache(maxsize=4)
-def _train_mean_change(skeleton_name: str, seed: int) -> np.ndarray:
-    from .metrics import mean_angle_change
-
-    tr = SyntheticCoSpeech("train", skeleton_name, seed=seed)
-    return mean_angle_change(tr.dirs(tr.poses).numpy(), skeleton_name)
-
-
-def train_mean_change(skeleton: str | Skeleton = "ted_gesture", seed: int = 0) -> np.ndarray:
-    """BC's normaliser: the mean angle change per bone pair on the training split (n_pairs,).
-
-    Computed once per (skeleton, seed) and cached (building the train split takes ~2 s).
-    """
-    return _train_mean_change(get_skeleton(skeleton).name, int(seed)).copy()
 
 
 def _seed_block(model, seed_poses) -> torch.Tensor:

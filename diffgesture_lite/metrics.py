@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -28,7 +29,7 @@ from .skeleton import Skeleton, dirs_to_joints, get_skeleton
 
 __all__ = ["PoseAutoEncoder", "train_pose_autoencoder", "save_feature_extractor", "load_feature_extractor",
            "DEFAULT_AE_PATH", "frechet_distance", "fgd", "angle_change", "mean_angle_change",
-           "motion_beats", "audio_beats", "beat_consistency", "diversity", "jitter"]
+           "train_mean_change", "motion_beats", "audio_beats", "beat_consistency", "diversity", "jitter"]
 
 DEFAULT_AE_PATH = Path(__file__).resolve().parents[1] / "assets" / "pose_ae"
 BC_SIGMA = 0.1
@@ -194,6 +195,20 @@ def mean_angle_change(dirs, skeleton: Skeleton | str = "ted_gesture") -> np.ndar
     """Per-pair mean angle change over a set of clips (W, T, pose_dim) -> (n_pairs,): BC's normaliser."""
     c = angle_change(dirs, skeleton)
     return c.reshape(-1, c.shape[-1]).mean(0)
+
+
+@functools.lru_cache(maxsize=4)
+def _train_mean_change(skeleton_name: str, seed: int) -> np.ndarray:
+    from .data import SyntheticCoSpeech
+
+    tr = SyntheticCoSpeech("train", skeleton_name, seed=seed)
+    return mean_angle_change(tr.dirs(tr.poses).numpy(), skeleton_name)
+
+
+def train_mean_change(skeleton: Skeleton | str = "ted_gesture", seed: int = 0) -> np.ndarray:
+    """BC's normaliser for the synthetic talks: the mean angle change per bone pair on the
+    training split (n_pairs,), computed once per (skeleton, seed) and cached (~2 s)."""
+    return _train_mean_change(get_skeleton(skeleton).name, int(seed)).copy()
 
 
 def motion_beats(dirs, mean_change, skeleton: Skeleton | str = "ted_gesture", threshold: float | None = None) -> list:
