@@ -43,7 +43,7 @@ def cmd_train(args) -> dict:
     from .config import preset
     from .data import SyntheticCoSpeech
     from .model import DiffGesture
-    from .train import train
+    from .train import RECIPES, train
 
     out = Path(args.out)
     if (out / "model.safetensors").exists() and not args.overwrite:
@@ -53,15 +53,19 @@ def cmd_train(args) -> dict:
         raise UsageError(f"--context takes three 0/1 digits (audio, text, speaker), got {ctx!r}")
     cfg = preset(args.preset, backbone=args.backbone, use_audio=ctx[0] == "1", use_text=ctx[1] == "1",
                  use_speaker=ctx[2] == "1")
+    recipe = args.recipe or ("course" if args.preset == "tiny" else "paper")
     torch.manual_seed(args.seed)
-    tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed)
+    tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed, n_talks=args.talks)
     va = SyntheticCoSpeech("val", cfg.skeleton, seed=args.data_seed)
     model = DiffGesture(cfg)
     hist = train(model, tr, va, steps=args.steps, max_seconds=args.minutes * 60 if args.minutes else None,
-                 batch_size=args.batch_size, seed=args.seed, val_every=args.val_every, progress=not args.quiet)
+                 batch_size=args.batch_size, seed=args.seed, val_every=args.val_every, progress=not args.quiet,
+                 **RECIPES[recipe])
     info = {"command": " ".join(["python -m diffgesture_lite", *sys.argv[1:]]), "steps": hist["step"][-1],
             "seconds": round(hist["seconds"], 1), "final_val_loss": hist["val_loss"][-1], "seed": args.seed,
-            "data_seed": args.data_seed, "batch_size": args.batch_size, "torch": torch.__version__}
+            "data_seed": args.data_seed, "batch_size": args.batch_size, "recipe": recipe,
+            "train_settings": RECIPES[recipe], "train_talks": len(tr.talks), "torch": torch.__version__,
+            "threads": torch.get_num_threads()}
     save_model(model, out, mean_dir=tr.mean_dir, info=info, overwrite=args.overwrite)
     (out / "history.json").write_text(json.dumps({k: hist[k] for k in ("val_step", "val_loss")} | {
         "loss_every_50": [sum(hist["loss"][i:i + 50]) / len(hist["loss"][i:i + 50]) for i in range(0, len(hist["loss"]), 50)]}))
@@ -232,6 +236,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .config import PRESETS
+    from .train import RECIPES
+
     p = _Parser(prog="diffgesture-lite", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -256,7 +263,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_evaluate)
 
     t = sub.add_parser("train", help="train a model on the synthetic talks")
-    t.add_argument("--preset", default="tiny", choices=["tiny", "ted_gesture", "ted_expressive"])
+    t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
+    t.add_argument("--recipe", default=None, choices=sorted(RECIPES),
+                   help="training recipe (default: course for the tiny preset, paper otherwise)")
+    t.add_argument("--talks", type=_positive(int), default=None, help="training talks (default: the split's 48)")
     t.add_argument("--out", required=True, help="checkpoint folder to write")
     t.add_argument("--steps", type=_positive(int), default=6000)
     t.add_argument("--minutes", type=_positive(float), default=None, help="time budget (stops early)")

@@ -37,8 +37,10 @@ def save_model(model: DiffGesture, path: str | Path, mean_dir: torch.Tensor | No
                info: dict | None = None, overwrite: bool = False) -> Path:
     """Write ``path/model.safetensors`` and ``path/model.json``; returns the folder.
 
-    ``mean_dir`` (pose_dim,) defaults to ``model.mean_dir`` when the model has one. An existing
-    checkpoint is never replaced unless ``overwrite=True``.
+    The dataset mean and the pose scale travel in the weights (the model's buffers ``mean_dir``
+    and ``pose_scale``); ``mean_dir`` (pose_dim,), if given, is stored into the buffer first. A
+    model whose mean was never set (all zeros) is refused. An existing checkpoint is never
+    replaced unless ``overwrite=True``.
     """
     from safetensors.torch import save_file
 
@@ -47,12 +49,16 @@ def save_model(model: DiffGesture, path: str | Path, mean_dir: torch.Tensor | No
         raise CheckpointError(f"{path} exists and is not a folder")
     if not overwrite and ((path / WEIGHTS).exists() or (path / META).exists()):
         raise CheckpointError(f"{path} already holds a checkpoint; pass overwrite=True to replace it")
-    mean_dir = getattr(model, "mean_dir", None) if mean_dir is None else mean_dir
-    if mean_dir is None:
-        raise CheckpointError("save_model needs the mean direction vector (mean_dir) the poses were centred with")
-    mean_dir = torch.as_tensor(mean_dir, dtype=torch.float32).flatten()
-    if mean_dir.numel() != model.cfg.pose_dim:
-        raise CheckpointError(f"mean_dir has {mean_dir.numel()} values, the model's pose_dim is {model.cfg.pose_dim}")
+    if mean_dir is not None:
+        mean_dir = torch.as_tensor(mean_dir, dtype=torch.float32).flatten()
+        if mean_dir.numel() != model.cfg.pose_dim:
+            raise CheckpointError(f"mean_dir has {mean_dir.numel()} values, the model's pose_dim is {model.cfg.pose_dim}")
+        with torch.no_grad():
+            model.mean_dir.copy_(mean_dir)
+    if not bool(model.mean_dir.abs().sum() > 0):
+        raise CheckpointError("save_model needs the mean direction vector (mean_dir) the poses were centred with: "
+                              "set it with model.set_pose_statistics(...) or pass mean_dir=")
+    mean_dir = model.mean_dir.detach().cpu()
     path.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     save_file(state, str(path / WEIGHTS), metadata={"format": FORMAT})
@@ -74,7 +80,9 @@ def save_model(model: DiffGesture, path: str | Path, mean_dir: torch.Tensor | No
 def load_model(path: str | Path | None = None, device: str | torch.device = "cpu") -> DiffGesture:
     """Load a checkpoint folder (default: the shipped tiny model in ``assets/tiny_model``).
 
-    The returned model is in eval mode, with ``model.mean_dir`` (pose_dim,) and ``model.meta``.
+    The returned model is in eval mode, with its buffers ``mean_dir`` and ``pose_scale``
+    (pose_dim,) and ``model.meta``. A checkpoint written before those buffers existed gets its
+    mean from ``model.json`` and unit scale.
     """
     from safetensors import SafetensorError
     from safetensors.torch import load_file
@@ -103,6 +111,9 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
         raise CheckpointError(f"{path / WEIGHTS} cannot be read as safetensors ({e})") from e
     model = DiffGesture(cfg)
     expected = model.state_dict()
+    if "mean_dir" not in state and "mean_dir" in meta:  # written before the buffers existed
+        state["mean_dir"] = torch.tensor(meta["mean_dir"], dtype=torch.float32)
+        state.setdefault("pose_scale", torch.ones(cfg.pose_dim))
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
     wrong = sorted(k for k in set(expected) & set(state) if expected[k].shape != state[k].shape)
@@ -111,9 +122,5 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
             f"weights in {path} do not fit its config ({cfg.context_code}, {cfg.backbone}, hidden {cfg.hidden}): "
             f"missing {missing[:5]}, unexpected {unexpected[:5]}, wrong shape {wrong[:5]}")
     model.load_state_dict(state)
-    mean_dir = torch.tensor(meta["mean_dir"], dtype=torch.float32)
-    if mean_dir.numel() != cfg.pose_dim:
-        raise CheckpointError(f"{path / META}: mean_dir has {mean_dir.numel()} values, pose_dim is {cfg.pose_dim}")
-    model.mean_dir = mean_dir
     model.meta = meta
     return model.to(device).eval()

@@ -8,12 +8,15 @@ paper's value unless a preset says otherwise.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
-__all__ = ["ModelConfig", "preset", "PRESETS", "BACKBONES"]
+__all__ = ["ModelConfig", "preset", "PRESETS", "BACKBONES", "PREDICTIONS", "TIME_EMBEDDINGS", "COURSE_RECIPE"]
 
 BACKBONES = ("transformer", "gru", "conv")
+PREDICTIONS = ("eps", "x0")
+TIME_EMBEDDINGS = ("beta", "sinusoidal")
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,14 @@ class ModelConfig:
     beta_T: float = 0.02
     null_cond_prob: float = 0.1
     guidance: float = 1.15
+    # training recipe of the denoiser. The paper's values are the defaults; the ``tiny`` preset
+    # departs from them (see :func:`preset` and notebook 09 for what each change measures)
+    prediction: str = "eps"        # "eps" (the paper: predict the noise) or "x0" (predict the clean clip)
+    time_embedding: str = "beta"   # "beta": [beta_t, sin, cos] (the paper); "sinusoidal": MLP(sin/cos of t)
+    time_dim: int = 32             # width of the "sinusoidal" embedding fed to every frame
+    standardize: bool = False      # scale every pose dimension to unit variance (the paper: mean only)
+    velocity_loss: float = 0.0     # weight of || d/dt x0_hat - d/dt x0 ||^2 (frame differences)
+    acceleration_loss: float = 0.0  # weight of the same on second differences
 
     def __post_init__(self):
         if self.backbone not in BACKBONES:
@@ -69,8 +80,18 @@ class ModelConfig:
             raise ValueError(f"need 0 < beta_1 < beta_T < 1, got {self.beta_1}, {self.beta_T}")
         if not 0 <= self.null_cond_prob < 1:
             raise ValueError(f"null_cond_prob must be in [0, 1), got {self.null_cond_prob}")
-        if self.guidance < 0:
-            raise ValueError(f"guidance must be >= 0, got {self.guidance}")
+        if not math.isfinite(self.guidance) or self.guidance < 0:
+            raise ValueError(f"guidance must be a finite number >= 0, got {self.guidance}")
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+        if self.time_embedding not in TIME_EMBEDDINGS:
+            raise ValueError(f"time_embedding must be one of {TIME_EMBEDDINGS}, got {self.time_embedding!r}")
+        if self.time_dim < 1:
+            raise ValueError(f"time_dim must be >= 1, got {self.time_dim}")
+        for f in ("velocity_loss", "acceleration_loss"):
+            v = getattr(self, f)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"{f} must be a finite weight >= 0, got {v}")
 
     @property
     def context_dim(self) -> int:
@@ -79,9 +100,14 @@ class ModelConfig:
                 + self.speaker_dim * self.use_speaker)
 
     @property
+    def time_width(self) -> int:
+        """Channels of the time input per frame: 3 for the paper's [beta, sin, cos], else time_dim."""
+        return 3 if self.time_embedding == "beta" else self.time_dim
+
+    @property
     def dim_input(self) -> int:
-        """x_t + time embedding (3) + context, per frame."""
-        return self.pose_dim + 3 + self.context_dim
+        """x_t + time embedding (3 in the paper) + context, per frame."""
+        return self.pose_dim + self.time_width + self.context_dim
 
     @property
     def context_code(self) -> str:
@@ -115,6 +141,20 @@ class ModelConfig:
         return cls.from_dict(json.loads(text))
 
 
+# The course's recipe for the tiny model: the departures from the paper's training recipe that
+# make a 0.3 M-parameter model trained for minutes on a CPU smooth and audio-driven. Each one is
+# a ModelConfig field (so a checkpoint records it) and is measured alone and together in
+# notebook 09 and benchmarks/results/recipe.json.
+COURSE_RECIPE: dict = dict(
+    prediction="x0",             # predict the clean clip: no 1/sqrt(alphabar) amplification of errors
+    time_embedding="sinusoidal",  # beta_t spans only 1e-4..1e-3 for t <= 25, t itself does not
+    standardize=True,            # unit variance per dimension: the small bones' motion is not lost in noise
+    velocity_loss=1.0,           # temporal differences of x0_hat against the ground truth's:
+    acceleration_loss=1.0,       # first and second, so that high-frequency errors (jerk) cost most
+)
+
+_TINY = dict(name="tiny", skeleton="ted_gesture", pose_dim=27, hidden=64, depth=4, heads=4)
+
 PRESETS: dict[str, ModelConfig] = {
     # TED Gesture: 27-D poses, hidden 256 -> 6,457,271 parameters
     "ted_gesture": ModelConfig(name="ted_gesture", skeleton="ted_gesture", pose_dim=27, hidden=256),
@@ -122,22 +162,28 @@ PRESETS: dict[str, ModelConfig] = {
     "ted_expressive": ModelConfig(name="ted_expressive", skeleton="ted_expressive", pose_dim=126,
                                   hidden=512),
     # tiny: see preset() for how and why it departs from the paper
-    "tiny": ModelConfig(name="tiny", skeleton="ted_gesture", pose_dim=27, hidden=64, depth=4, heads=4),
+    "tiny": ModelConfig(**_TINY, **COURSE_RECIPE),
+    # the tiny network trained with the paper's recipe, for the comparison of notebook 09
+    "tiny_paper": ModelConfig(**(_TINY | {"name": "tiny_paper"})),
 }
 
 
 def preset(name: str, **overrides) -> ModelConfig:
-    """A named configuration: ``"ted_gesture"``, ``"ted_expressive"`` or ``"tiny"``.
+    """A named configuration: ``"ted_gesture"``, ``"ted_expressive"``, ``"tiny"`` or ``"tiny_paper"``.
 
-    ``tiny`` departs from the paper in exactly these ways, all to train on a laptop CPU in minutes:
+    ``tiny`` departs from the paper's network in exactly these ways, all to train on a laptop CPU
+    in minutes:
 
     * hidden size 64 instead of 256 (attention and MLP cost fall ~16x);
     * 4 transformer blocks (2 + 2) instead of 8 (4 + 4);
-    * 4 attention heads instead of 8 (16 channels per head against the paper's 32).
+    * 4 attention heads instead of 8 (16 channels per head against the paper's 32);
 
-    Everything else is the paper's: the Table 1 audio encoder unchanged, 27-D TED Gesture poses,
-    34 frames with 4 seed poses, 500 diffusion steps with linear betas 1e-4..0.02, null-context
-    probability 0.1 and guidance 1.15. Keyword ``overrides`` replace fields (e.g. ``backbone="gru"``).
+    and from the paper's training recipe by :data:`COURSE_RECIPE` (x0-prediction, a sinusoidal
+    embedding of t, per-dimension standardisation, a velocity loss). ``tiny_paper`` is the same
+    network with the paper's recipe. Everything else is the paper's: the Table 1 audio encoder
+    unchanged, 27-D TED Gesture poses, 34 frames with 4 seed poses, 500 diffusion steps with linear
+    betas 1e-4..0.02, null-context probability 0.1 and guidance 1.15. Keyword ``overrides``
+    replace fields (e.g. ``backbone="gru"``).
     """
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}")

@@ -2,15 +2,21 @@
 and 1D-Conv alternatives. All three take the same inputs and give the same output::
 
     x_t      (B, N, pose_dim)   noisy gestures
-    beta_t   (B,)               the variance of step t (the network sees beta_t, not t)
+    time     (B,)               the time input: beta_t in the paper (the network sees beta_t,
+                                not t), or t itself with ``time_embedding="sinusoidal"``
     context  (B, N, ctx_dim)    [seed poses, indicator, audio feature, (text), (speaker)]
-    -> eps   (B, N, pose_dim)
+    -> out   (B, N, pose_dim)   the prediction: eps (the paper) or x0 (``prediction="x0"``)
 
-and build the per-frame input ``[x_t, beta_t, sin beta_t, cos beta_t, context]`` of width
-``dim_input`` the same way (:func:`denoiser_input`).
+and build the per-frame input ``[x_t, time embedding, context]`` of width ``dim_input`` the same
+way (:func:`denoiser_input`). The paper's time embedding is ``[beta_t, sin beta_t, cos beta_t]``;
+for t <= 25, where fine temporal detail is decided, beta_t only spans 1e-4 .. 1e-3, so the
+network can hardly tell those steps apart. The course's ``"sinusoidal"`` embedding (DDPM's own,
+Ho et al. 2020) maps t to sines and cosines of geometric frequencies and through a small MLP.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
@@ -19,7 +25,7 @@ from torch import nn
 
 from .config import ModelConfig
 
-__all__ = ["time_embedding", "denoiser_input", "GestureTransformer", "GRUDenoiser", "ConvDenoiser",
+__all__ = ["time_embedding", "sinusoidal_features", "TimeEmbedding", "denoiser_input", "GestureTransformer", "GRUDenoiser", "ConvDenoiser",
            "build_denoiser"]
 
 
@@ -28,10 +34,43 @@ def time_embedding(beta: torch.Tensor) -> torch.Tensor:
     return torch.stack([beta, torch.sin(beta), torch.cos(beta)], dim=-1)
 
 
-def denoiser_input(x_t: torch.Tensor, beta: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-    """Concatenate per frame: (B, N, C), (B,), (B, N, D) -> (B, N, C + 3 + D)."""
+def sinusoidal_features(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
+    """[sin(t w_k), cos(t w_k)] with w_k = max_period^(-k / (dim/2)), k < dim/2. (B,) -> (B, dim)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, device=t.device, dtype=torch.float32) / half)
+    args = t.float()[:, None] * freqs[None]                               # (B, half)
+    return torch.cat([torch.sin(args), torch.cos(args)], dim=-1)          # (B, 2 half)
+
+
+class TimeEmbedding(nn.Module):
+    """The time input of every frame. ``"beta"``: the paper's [beta_t, sin, cos], no parameters;
+    ``"sinusoidal"``: sinusoidal features of t (64) -> Linear -> SiLU -> Linear (time_dim)."""
+
+    N_FEATURES = 64
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.kind = cfg.time_embedding
+        if self.kind == "sinusoidal":
+            self.mlp = nn.Sequential(nn.Linear(self.N_FEATURES, cfg.hidden), nn.SiLU(),
+                                     nn.Linear(cfg.hidden, cfg.time_dim))
+
+    def forward(self, time: torch.Tensor) -> torch.Tensor:
+        """(B,) beta_t or t -> (B, time_width)."""
+        if self.kind == "beta":
+            return time_embedding(time)
+        return self.mlp(sinusoidal_features(time, self.N_FEATURES))
+
+
+def denoiser_input(x_t: torch.Tensor, temb: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+    """Concatenate per frame: (B, N, C), (B,) or (B, Dt), (B, N, D) -> (B, N, C + Dt + D).
+
+    A (B,) ``temb`` is beta_t and gets the paper's embedding (Dt = 3); a (B, Dt) one is used as is.
+    """
     B, N, _ = x_t.shape
-    temb = time_embedding(beta)[:, None, :].expand(B, N, 3)  # (B, N, 3), broadcast to every frame
+    if temb.ndim == 1:
+        temb = time_embedding(temb)
+    temb = temb[:, None, :].expand(B, N, temb.shape[-1])  # (B, N, Dt), broadcast to every frame
     return torch.cat([x_t, temb, context], dim=-1)
 
 
@@ -44,15 +83,18 @@ class _Denoiser(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
+        self.time_embed = TimeEmbedding(cfg)
 
-    def _check(self, x_t, beta, context):
+    def _input(self, x_t, time, context) -> torch.Tensor:
+        """Check the shapes, then build the per-frame input (B, N, dim_input)."""
         cfg = self.cfg
         if x_t.ndim != 3 or x_t.shape[-1] != cfg.pose_dim:
             raise ValueError(f"x_t must be (B, N, {cfg.pose_dim}), got {tuple(x_t.shape)}")
-        if beta.shape != x_t.shape[:1]:
-            raise ValueError(f"beta must be (B,) = ({x_t.shape[0]},), got {tuple(beta.shape)}")
+        if time.shape != x_t.shape[:1]:
+            raise ValueError(f"the time input (beta_t or t) must be (B,) = ({x_t.shape[0]},), got {tuple(time.shape)}")
         if context.shape != (*x_t.shape[:2], cfg.context_dim):
             raise ValueError(f"context must be (B, N, {cfg.context_dim}), got {tuple(context.shape)}")
+        return denoiser_input(x_t, self.time_embed(time), context)
 
 
 class GestureTransformer(_Denoiser):
@@ -82,10 +124,9 @@ class GestureTransformer(_Denoiser):
         self.norm2 = nn.LayerNorm(H)
         self.head = _head(H, cfg.pose_dim, cfg.head_negative_slope)
 
-    def forward(self, x_t: torch.Tensor, beta: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        """x_t (B, N, C), beta (B,), context (B, N, D) -> eps (B, N, C)."""
-        self._check(x_t, beta, context)
-        h = self.embed(denoiser_input(x_t, beta, context))  # (B, N, hidden)
+    def forward(self, x_t: torch.Tensor, time: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """x_t (B, N, C), time (B,) (beta_t or t), context (B, N, D) -> eps or x0 (B, N, C)."""
+        h = self.embed(self._input(x_t, time, context))     # (B, N, hidden)
         h = h + self.pos_embed[:, : h.shape[1]]
         for blk in self.blocks1:
             h = blk(h)
@@ -108,9 +149,8 @@ class GRUDenoiser(_Denoiser):
                           bidirectional=True)
         self.head = _head(cfg.hidden, cfg.pose_dim, cfg.head_negative_slope)
 
-    def forward(self, x_t, beta, context):
-        self._check(x_t, beta, context)
-        out, _ = self.gru(denoiser_input(x_t, beta, context))  # (B, N, 2 * hidden)
+    def forward(self, x_t, time, context):
+        out, _ = self.gru(self._input(x_t, time, context))     # (B, N, 2 * hidden)
         H = self.cfg.hidden
         return self.head(out[..., :H] + out[..., H:])          # (B, N, C)
 
@@ -133,9 +173,8 @@ class ConvDenoiser(_Denoiser):
         self.up2 = _conv_block(2 * H, H)
         self.out = nn.Conv1d(H, cfg.pose_dim, 1)
 
-    def forward(self, x_t, beta, context):
-        self._check(x_t, beta, context)
-        h0 = self.inp(denoiser_input(x_t, beta, context).transpose(1, 2))  # (B, H, N)
+    def forward(self, x_t, time, context):
+        h0 = self.inp(self._input(x_t, time, context).transpose(1, 2))     # (B, H, N)
         h1 = self.down1(h0)                                                # (B, 2H, N/2)
         h2 = self.down2(h1)                                                # (B, 2H, N/4)
         u = F.interpolate(h2, size=h1.shape[-1], mode="linear", align_corners=False)

@@ -5,6 +5,13 @@ The first ``n_pre_poses`` frames carry the known seed poses with indicator 1; th
 zero. In training, a learned null embedding (1 x ctx_dim) replaces the whole context of a clip
 with probability ``null_cond_prob`` (0.1). Sampling runs conditional and unconditional in one
 batched forward and mixes them: ``eps = eps_uncond + s (eps_cond - eps_uncond)`` (s = 1.15).
+
+Pose space. Data come as mean-subtracted direction vectors (the paper's dataset mean, the buffer
+``mean_dir``). With ``cfg.standardize`` the model also divides every dimension by its training
+standard deviation (the buffer ``pose_scale``; ones otherwise), so the diffusion runs on
+unit-variance data. ``loss`` and ``sample`` take and return mean-subtracted poses and do the
+scaling inside; :meth:`to_directions` adds the mean back. Both buffers are in the state dict, so a
+checkpoint carries them and ``.to()`` moves them.
 """
 
 from __future__ import annotations
@@ -16,8 +23,9 @@ from torch import nn
 from .config import ModelConfig
 from .context import SpeakerEncoder, TextEncoder
 from .denoiser import build_denoiser
-from .diffusion import VarianceSchedule, ddim_sample, ddpm_sample, q_sample
+from .diffusion import VarianceSchedule, ddim_sample, ddpm_sample, extract, q_sample
 from .encoder import WavEncoder
+from .skeleton import normalize_dirs
 from .stabilizer import NoiseStrategy, make_strategy
 
 __all__ = ["DiffGesture", "SAMPLERS"]
@@ -37,6 +45,39 @@ class DiffGesture(nn.Module):
         self.denoiser = build_denoiser(cfg)
         self.null_context = nn.Parameter(torch.randn(1, cfg.context_dim) * 0.02)  # (1, ctx_dim)
         self.schedule = VarianceSchedule(cfg.diffusion_steps, cfg.beta_1, cfg.beta_T)
+        self.register_buffer("mean_dir", torch.zeros(cfg.pose_dim))    # (C,) the dataset mean
+        self.register_buffer("pose_scale", torch.ones(cfg.pose_dim))   # (C,) per-dimension std (standardize)
+
+    # ------------------------------------------------------------------------------------------
+    # pose space
+    # ------------------------------------------------------------------------------------------
+
+    def set_pose_statistics(self, mean_dir: torch.Tensor, poses: torch.Tensor | None = None) -> None:
+        """Store the dataset mean (C,) and, with ``cfg.standardize``, the per-dimension standard
+        deviation of the mean-subtracted training ``poses`` (W, N, C), floored at 10% of its
+        median so that a nearly still dimension is not blown up."""
+        C = self.cfg.pose_dim
+        mean_dir = torch.as_tensor(mean_dir, dtype=torch.float32).flatten()
+        if mean_dir.numel() != C:
+            raise ValueError(f"mean_dir must have {C} values, got {mean_dir.numel()}")
+        self.mean_dir.copy_(mean_dir)
+        if self.cfg.standardize:
+            if poses is None or poses.shape[-1] != C:
+                raise ValueError(f"standardize needs the training poses (..., {C}) to measure their spread")
+            std = poses.reshape(-1, C).float().std(0)                         # (C,)
+            self.pose_scale.copy_(std.clamp_min(0.1 * float(std.median())))
+
+    def normalize(self, poses: torch.Tensor) -> torch.Tensor:
+        """Mean-subtracted poses (..., C) -> the model's diffusion space (divide by pose_scale)."""
+        return poses / self.pose_scale.to(poses)
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        """The model's diffusion space (..., C) -> mean-subtracted poses."""
+        return x * self.pose_scale.to(x)
+
+    def to_directions(self, poses: torch.Tensor) -> torch.Tensor:
+        """Mean-subtracted poses (..., C) -> unit direction vectors: add the mean back, renormalise."""
+        return normalize_dirs(poses + self.mean_dir.to(poses), self.cfg.skeleton)
 
     # ------------------------------------------------------------------------------------------
     # context
@@ -77,32 +118,70 @@ class DiffGesture(nn.Module):
         """The learned null context broadcast to (B, N, ctx_dim)."""
         return self.null_context[None].expand(batch_size, self.cfg.n_poses, -1)
 
+    def time_input(self, t: torch.Tensor) -> torch.Tensor:
+        """What the denoiser sees of t (B,) long: beta_t (the paper) or t itself (sinusoidal)."""
+        return self.schedule.betas[t] if self.cfg.time_embedding == "beta" else t.float()
+
+    def predict(self, x_t: torch.Tensor, t: torch.Tensor, context: torch.Tensor):
+        """(eps_hat, x0_hat) from one denoiser call, whichever of the two it predicts. t: (B,) long.
+
+        x0_hat = (x_t - sqrt(1 - alphabar_t) eps_hat) / sqrt(alphabar_t), and the inverse.
+        """
+        out = self.denoiser(x_t, self.time_input(t), context)                  # (B, N, C)
+        s = extract(self.schedule.sqrt_alpha_bars, t, x_t.shape)                # sqrt(alphabar_t)
+        s1 = extract(self.schedule.sqrt_one_minus_alpha_bars, t, x_t.shape)     # sqrt(1 - alphabar_t)
+        if self.cfg.prediction == "x0":
+            return (x_t - s * out) / s1, out
+        return out, (x_t - s1 * out) / s
+
     def eps(self, x_t: torch.Tensor, t: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        """eps_theta(x_t, t, c): the denoiser sees beta_t. t: (B,) long."""
-        return self.denoiser(x_t, self.schedule.betas[t], context)
+        """eps_theta(x_t, t, c), the quantity every sampler uses (converted from x0_hat with
+        ``prediction="x0"``). t: (B,) long."""
+        return self.predict(x_t, t, context)[0]
 
     # ------------------------------------------------------------------------------------------
     # training
     # ------------------------------------------------------------------------------------------
 
-    def loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Epsilon-prediction MSE with t ~ U{1..T} and null-context dropout.
+    def loss(self, batch: dict, generator: torch.Generator | None = None, t_per_clip: int = 1) -> torch.Tensor:
+        """The denoising loss with t ~ U{1..T} and null-context dropout.
 
         batch: ``poses`` (B, N, C) mean-subtracted directions, and ``audio`` (B, 36267),
-        ``words`` (B, N), ``speaker`` (B,) as the config needs.
+        ``words`` (B, N), ``speaker`` (B,) as the config needs. The paper's loss is the epsilon
+        MSE ``|eps - eps_hat|^2``; with ``prediction="x0"`` it is ``|x0 - x0_hat|^2`` instead
+        (the epsilon loss weighted by the signal-to-noise ratio). ``velocity_loss`` and
+        ``acceleration_loss`` add the same error on the first and second frame differences of
+        x0_hat; under epsilon prediction those terms are weighted by alphabar_t, so that the
+        large t where x0_hat is mostly noise cannot dominate. ``t_per_clip`` draws that many t
+        (and noises) per clip while encoding its audio once: more denoiser samples per step for
+        little more time (the audio encoder is most of a step's cost).
         """
         cfg = self.cfg
         x0 = batch["poses"]
         if x0.ndim != 3 or x0.shape[1:] != (cfg.n_poses, cfg.pose_dim):
             raise ValueError(f"batch['poses'] must be (B, {cfg.n_poses}, {cfg.pose_dim}), got {tuple(x0.shape)}")
-        B, dev = x0.shape[0], x0.device
+        if int(t_per_clip) != t_per_clip or t_per_clip < 1:
+            raise ValueError(f"t_per_clip must be a positive integer, got {t_per_clip!r}")
+        x0 = self.normalize(x0)                                                          # (B, N, C)
         ctx = self.context(x0[:, : cfg.n_pre_poses], batch.get("audio"), batch.get("words"), batch.get("speaker"))
+        if t_per_clip > 1:
+            x0, ctx = x0.repeat_interleave(t_per_clip, 0), ctx.repeat_interleave(t_per_clip, 0)
+        B, dev = x0.shape[0], x0.device
         drop = torch.rand(B, generator=generator, device=dev) < cfg.null_cond_prob       # (B,)
         ctx = torch.where(drop[:, None, None], self.null(B).to(ctx.dtype), ctx)           # classifier-free
         t = self.schedule.uniform_sample_t(B, generator=generator, device=dev)          # (B,)
         noise = torch.randn(x0.shape, generator=generator, device=dev)                  # eps ~ N(0, I)
         x_t = q_sample(self.schedule, x0, t, noise)
-        return F.mse_loss(self.eps(x_t, t, ctx), noise)
+        eps_hat, x0_hat = self.predict(x_t, t, ctx)
+        if cfg.prediction == "x0":
+            loss, w = F.mse_loss(x0_hat, x0), None
+        else:
+            loss, w = F.mse_loss(eps_hat, noise), extract(self.schedule.alpha_bars, t, x0.shape)
+        for weight, order in ((cfg.velocity_loss, 1), (cfg.acceleration_loss, 2)):
+            if weight > 0:
+                err = (x0_hat.diff(n=order, dim=1) - x0.diff(n=order, dim=1)) ** 2   # (B, N - order, C)
+                loss = loss + weight * (err.mean() if w is None else (w * err).mean())
+        return loss
 
     # ------------------------------------------------------------------------------------------
     # sampling
@@ -115,14 +194,14 @@ class DiffGesture(nn.Module):
         B = context.shape[0]
         null = self.null(B).to(context.dtype)
         both = torch.cat([context, null], 0)  # (2B, N, ctx_dim), built once
-        betas = self.schedule.betas
+        dev = context.device
 
         def eps_fn(x: torch.Tensor, t: int) -> torch.Tensor:
             if guidance == 1.0:
-                return self.denoiser(x, betas[t].expand(B), context)
+                return self.eps(x, torch.full((B,), t, device=dev), context)
             if guidance == 0.0:
-                return self.denoiser(x, betas[t].expand(B), null)
-            e = self.denoiser(torch.cat([x, x], 0), betas[t].expand(2 * B), both)  # (2B, N, C)
+                return self.eps(x, torch.full((B,), t, device=dev), null)
+            e = self.eps(torch.cat([x, x], 0), torch.full((2 * B,), t, device=dev), both)  # (2B, N, C)
             e_cond, e_uncond = e[:B], e[B:]
             return e_uncond + guidance * (e_cond - e_uncond)
 
@@ -134,14 +213,16 @@ class DiffGesture(nn.Module):
                guidance: float | None = None, sampler: str = "ddpm", steps: int = 50, eta: float = 0.0,
                generator: torch.Generator | None = None, x_T: torch.Tensor | None = None,
                unconditional: bool = False, return_trajectory: bool = False):
-        """Generate (B, N, C) mean-subtracted direction vectors.
+        """Generate (B, N, C) mean-subtracted direction vectors (:meth:`to_directions` adds the mean).
 
         seed_poses (B, n_pre, C); audio (B, 36267) / words (B, N) / speaker (B,) as the config
         needs. ``noise`` is a strategy or its name (with ``t0``, default the authors' 25 or T if
         smaller, and ``schedule``), ``guidance``
         the CFG scale (default: the config's 1.15), ``sampler`` ``"ddpm"`` (all T steps) or
         ``"ddim"`` (``steps`` steps, ``eta``). ``unconditional`` samples from the null context
-        alone (a control). The model runs in eval mode during sampling.
+        alone (a control). The model runs in eval mode during sampling. ``x_T`` (B, N, C) and
+        the trajectory (T+1, B, N, C) live in the diffusion space; the trajectory is returned
+        scaled back like the sample (mean-subtracted poses).
         """
         if sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
@@ -153,14 +234,19 @@ class DiffGesture(nn.Module):
         was_training = self.training
         self.eval()
         try:
-            ctx = self.context(seed_poses, audio, words, speaker)
+            ctx = self.context(self.normalize(seed_poses), audio, words, speaker)
             eps_fn = self.guided_eps_fn(ctx, 0.0 if unconditional else guidance)
             shape = (seed_poses.shape[0], self.cfg.n_poses, self.cfg.pose_dim)
             kw = dict(noise=strategy, generator=generator, device=seed_poses.device, x_T=x_T,
                       return_trajectory=return_trajectory)
             if sampler == "ddpm":
-                return ddpm_sample(eps_fn, self.schedule, shape, **kw)
-            return ddim_sample(eps_fn, self.schedule, shape, steps=steps, eta=eta, **kw)
+                out = ddpm_sample(eps_fn, self.schedule, shape, **kw)
+            else:
+                out = ddim_sample(eps_fn, self.schedule, shape, steps=steps, eta=eta, **kw)
+            # back from the diffusion space to mean-subtracted poses (the trajectory too)
+            if return_trajectory:
+                return self.denormalize(out[0]), self.denormalize(out[1])
+            return self.denormalize(out)
         finally:
             self.train(was_training)
 

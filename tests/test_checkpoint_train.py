@@ -84,6 +84,7 @@ def test_no_pickle_loading_in_the_package():
 def test_training_reduces_loss_and_repeats(small_data):
     tr, va = small_data
     m = _model()
+    m.set_pose_statistics(tr.mean_dir, tr.poses)  # the loss is measured in the model's (standardised) space
     before = validation_loss(m, va, n=64)
     h = train(m, tr, va, steps=60, batch_size=16, seed=1, val_every=30, progress=False)
     assert h["val_step"] == [30, 60] and len(h["loss"]) == 60

@@ -1,0 +1,156 @@
+"""ood_speech: does the tiny model follow speech it never trained on?
+
+The model trains on synthetic talks only. This check uses speech made here with ``espeak-ng``
+(Debian) in several voices, speeds and pitches, changed with ``sox`` (reverberation, telephone
+band, pitch, tempo) and with white noise added at a fixed SNR, so that no single voice is tuned
+to. Each clip's gestures are generated the way ``generate`` does (long-sequence generation,
+DDPM-500, smooth t0 = 25, guidance 1.15) twice: from the clip's own audio and from another
+clip's audio (the next clip in the list, cut or looped to the same length). Both are scored with
+BC against the clip's own librosa onsets; a model that follows the audio has
+
+    BC(own audio) - BC(other clip's audio) > 0          (target >= 0.05)
+
+Material: ``python -m benchmarks.ood_speech --make`` writes the WAVs to
+``benchmarks/ood_speech/`` (needs espeak-ng and sox; the files are committed, so the check
+itself needs neither). ``python -m benchmarks.ood_speech [--model DIR]`` writes
+``benchmarks/results/ood_speech.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+HERE = Path(__file__).resolve().parent
+MATERIAL = HERE / "ood_speech"
+RESULTS = HERE / "results" / "ood_speech.json"
+
+# written for this check
+TEXTS = [
+    "When I started this project, nobody believed that a small model could learn to move "
+    "its hands with the rhythm of speech. So we built one, and we measured it.",
+    "Think about the last time you explained the way home to a friend. Your hands drew the "
+    "streets, the turns, and the big red door at the end.",
+    "There are three things I want you to remember today. First, listen. Second, look. "
+    "And third, never stop asking why.",
+    "The numbers went up, and then they went down, and then, to our great surprise, they "
+    "went up again, higher than ever before.",
+    "Some people speak slowly and calmly. Others rush through every sentence as if the "
+    "room were on fire. Both of them move when they talk.",
+    "Imagine a bridge across the river, long and thin, swaying in the wind. Now imagine "
+    "walking across it with a heavy bag on your back.",
+]
+
+# (name, espeak voice, words per minute, pitch 0-99, sox effects after resampling, noise SNR dB or None)
+VOICES = [
+    ("us_male", "en-us+m3", 150, 40, [], None),
+    ("gb_female_reverb", "en-gb+f2", 170, 70, ["reverb", "50", "50", "80"], None),
+    ("scottish_noisy", "en-gb-scotland+m1", 135, 35, [], 15.0),
+    ("us_female_fast_phone", "en-us+f4", 195, 75, ["sinc", "300-3400"], None),
+    ("caribbean_low", "en-029+m7", 160, 30, ["pitch", "-300"], None),
+    ("rp_slow_reverb_noisy", "en-gb-x-rp+Andrea", 125, 60, ["tempo", "0.9", "reverb", "30"], 25.0),
+]
+
+
+def make_material(out: Path = MATERIAL, seed: int = 0) -> list[Path]:
+    """Speak every text once, each in its voice, into 16 kHz mono WAVs under ``out``."""
+    import soundfile as sf
+
+    for tool in ("espeak-ng", "sox"):
+        if shutil.which(tool) is None:
+            raise RuntimeError(f"{tool} is not installed (Debian: apt-get install espeak-ng sox)")
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    paths = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for (name, voice, wpm, pitch, effects, snr), text in zip(VOICES, TEXTS):
+            raw, res = Path(tmp) / f"{name}_raw.wav", Path(tmp) / f"{name}.wav"
+            subprocess.run(["espeak-ng", "-v", voice, "-s", str(wpm), "-p", str(pitch), "-w", str(raw), text],
+                           check=True, capture_output=True)
+            subprocess.run(["sox", str(raw), "-r", "16000", "-c", "1", "-b", "16", str(res), *effects, "norm", "-3"],
+                           check=True, capture_output=True)
+            y, sr = sf.read(str(res), dtype="float32")
+            if snr is not None:
+                rms = float(np.sqrt(np.mean(y ** 2)))
+                y = y + rng.normal(0, rms / 10 ** (snr / 20), y.shape).astype(np.float32)
+                y = y / max(1.0, float(np.abs(y).max()) / 0.95)
+            path = out / f"{name}.wav"
+            sf.write(str(path), y, sr, subtype="PCM_16")
+            paths.append(path)
+    (out / "README.md").write_text(
+        "Speech made for `benchmarks/ood_speech.py` with espeak-ng and sox (`python -m benchmarks.ood_speech "
+        "--make`); the texts are written for this check. One file per voice:\n\n"
+        + "\n".join(f"- `{n}.wav`: espeak-ng voice `{v}`, {w} wpm, pitch {p}; sox `{' '.join(e) or '-'}`; "
+                    f"{'white noise at %g dB SNR' % s if s else 'no added noise'}" for n, v, w, p, e, s in VOICES) + "\n")
+    return paths
+
+
+def run(model_dir=None, seeds=(0, 1, 2), material: Path = MATERIAL) -> dict:
+    from diffgesture_lite.checkpoint import load_model
+    from diffgesture_lite.longseq import generate_long, load_audio
+    from diffgesture_lite.metrics import audio_beats, beat_consistency, jitter, train_mean_change
+
+    files = sorted(material.glob("*.wav"))
+    if len(files) < 2:
+        raise FileNotFoundError(f"need at least 2 WAVs in {material}: run `python -m benchmarks.ood_speech --make`")
+    model = load_model(model_dir)
+    sk = model.cfg.skeleton
+    mc = train_mean_change(sk)
+    audios = [load_audio(f) for f in files]
+    rows = {}
+    t_start = time.perf_counter()
+    for i, (f, a) in enumerate(zip(files, audios)):
+        other = audios[(i + 1) % len(audios)]
+        other = np.resize(other, len(a))          # cut or loop to the same length
+        onsets = audio_beats(a)[0]
+        r = {"seconds": round(len(a) / 16000, 2), "n_onsets": len(onsets), "own": [], "other": [], "jerk_own": []}
+        for s in seeds:
+            for key, src in (("own", a), ("other", other)):
+                g = torch.Generator().manual_seed(s)
+                poses = generate_long(model, src, generator=g)          # (T, C)
+                dirs = model.to_directions(poses).numpy()
+                r[key].append(beat_consistency(dirs[None], mc, onsets=[onsets], skeleton=sk))
+                if key == "own":
+                    r["jerk_own"].append(jitter(dirs, sk)["jerk"])
+        r["margin"] = float(np.mean(r["own"]) - np.mean(r["other"]))
+        rows[f.stem] = r
+        print(f"{f.stem}: BC own {np.mean(r['own']):.3f} other {np.mean(r['other']):.3f} margin {r['margin']:+.3f}",
+              flush=True)
+    margins = np.array([r["margin"] for r in rows.values()])
+    own = np.array([np.mean(r["own"]) for r in rows.values()])
+    other = np.array([np.mean(r["other"]) for r in rows.values()])
+    return {"clips": rows, "seeds": list(seeds), "bc_own": float(own.mean()), "bc_other": float(other.mean()),
+            "margin": float(margins.mean()), "margin_se": float(margins.std(ddof=1) / np.sqrt(len(margins))),
+            "clips_with_positive_margin": int((margins > 0).sum()), "n_clips": len(margins),
+            "model": str(model_dir or "shipped"), "sampler": "ddpm-500, smooth t0=25, guidance 1.15",
+            "seconds": round(time.perf_counter() - t_start, 1), "torch": torch.__version__}
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--make", action="store_true", help="(re)make the speech material with espeak-ng and sox")
+    p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped model)")
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args(argv)
+    if args.make:
+        for path in make_material():
+            print(f"wrote {path}")
+        return {}
+    res = run(args.model)
+    print(f"BC own {res['bc_own']:.3f}, other clip's audio {res['bc_other']:.3f}: margin {res['margin']:+.3f} "
+          f"(se {res['margin_se']:.3f}; {res['clips_with_positive_margin']}/{res['n_clips']} clips positive)")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(res, indent=2))
+    return res
+
+
+if __name__ == "__main__":
+    main()

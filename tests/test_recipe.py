@@ -1,0 +1,204 @@
+"""The course's training recipe: x0-prediction, the sinusoidal time embedding, standardisation,
+the temporal losses, several t per clip, EMA, the lr schedule, audio augmentation, diagnostics."""
+
+import math
+
+import pytest
+import torch
+
+from diffgesture_lite import DiffGesture, preset
+from diffgesture_lite.augment import AudioAugment
+from diffgesture_lite.checkpoint import load_model, save_model
+from diffgesture_lite.config import COURSE_RECIPE, ModelConfig
+from diffgesture_lite.denoiser import TimeEmbedding, sinusoidal_features, time_embedding
+from diffgesture_lite.diagnostics import error_by_t
+from diffgesture_lite.train import _EMA, RECIPES, lr_factor, train
+
+
+def _model(name="tiny", **kw):
+    torch.manual_seed(0)
+    return DiffGesture(preset(name, diffusion_steps=50, depth=2, **kw))
+
+
+def test_presets_keep_the_paper_recipe_and_tiny_takes_the_course_one():
+    for name in ("ted_gesture", "ted_expressive", "tiny_paper"):
+        cfg = preset(name)
+        assert (cfg.prediction, cfg.time_embedding, cfg.standardize, cfg.velocity_loss) == ("eps", "beta", False, 0.0)
+    tiny = preset("tiny")
+    assert all(getattr(tiny, k) == v for k, v in COURSE_RECIPE.items())
+    assert preset("tiny_paper").replace(**COURSE_RECIPE, name="tiny") == tiny  # same network otherwise
+    assert RECIPES["paper"] == dict(warmup_steps=0, final_lr_ratio=1.0, ema_decay=0.0, t_per_clip=1, augment=False)
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"prediction": "v"}, "prediction"), ({"time_embedding": "learned"}, "time_embedding"),
+    ({"velocity_loss": -1.0}, "velocity_loss"), ({"acceleration_loss": float("nan")}, "acceleration_loss"),
+    ({"guidance": float("nan")}, "guidance"), ({"time_dim": 0}, "time_dim")])
+def test_bad_recipe_fields_raise(change, match):
+    with pytest.raises(ValueError, match=match):
+        ModelConfig(**change)
+
+
+def test_the_paper_time_input_barely_moves_at_small_t_and_the_sinusoidal_one_does():
+    m = _model("tiny_paper", diffusion_steps=500)
+    t = torch.arange(1, 26)
+    paper = time_embedding(m.schedule.betas[t])                 # (25, 3)
+    spread_paper = (paper - paper[:1]).norm(dim=1).max()
+    sin = sinusoidal_features(t, 64)                            # (25, 64)
+    spread_sin = (sin - sin[:1]).norm(dim=1).max()
+    assert spread_paper < 2e-3 < 1.0 < spread_sin
+    emb = TimeEmbedding(preset("tiny"))
+    assert emb(t.float()).shape == (25, preset("tiny").time_dim)
+
+
+@pytest.mark.parametrize("prediction", ["eps", "x0"])
+def test_predict_returns_a_consistent_eps_x0_pair(prediction, small_split):
+    m = _model(prediction=prediction).eval()
+    b = small_split.batch(torch.arange(3))
+    ctx = m.context(b["poses"][:, :4], b["audio"])
+    t = torch.tensor([1, 20, 50])
+    x_t = torch.randn(3, 34, 27, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        eps, x0 = m.predict(x_t, t, ctx)
+    s = m.schedule.sqrt_alpha_bars[t][:, None, None]
+    s1 = m.schedule.sqrt_one_minus_alpha_bars[t][:, None, None]
+    torch.testing.assert_close(s * x0 + s1 * eps, x_t, atol=1e-4, rtol=1e-4)  # x_t = sqrt(ab) x0 + sqrt(1-ab) eps
+    torch.testing.assert_close(m.eps(x_t, t, ctx), eps)
+
+
+def test_standardize_sets_the_scale_and_sample_returns_data_space(small_split):
+    m = _model()
+    poses = small_split.poses
+    m.set_pose_statistics(small_split.mean_dir, poses)
+    std = poses.reshape(-1, 27).std(0)
+    floor = 0.1 * float(std.median())
+    torch.testing.assert_close(m.pose_scale, std.clamp_min(floor))
+    assert m.pose_scale.min() >= floor - 1e-7
+    torch.testing.assert_close(m.mean_dir, small_split.mean_dir)
+    # the diffusion space has unit variance per dimension (up to the floor)
+    z = m.normalize(poses).reshape(-1, 27).std(0)
+    assert torch.all(z <= 1 + 1e-4) and float(z.max()) == pytest.approx(1.0, abs=1e-4)
+    # sample: x_T lives in the diffusion space, the output in data space
+    x_T = torch.randn(2, 34, 27, generator=torch.Generator().manual_seed(1))
+    b = small_split.batch(torch.arange(2))
+    with torch.no_grad():
+        out, traj = m.sample(b["poses"][:, :4], b["audio"], sampler="ddim", steps=5, x_T=x_T, return_trajectory=True)
+    torch.testing.assert_close(traj[-1], m.denormalize(x_T))
+    torch.testing.assert_close(traj[0], out)
+    unit = m.to_directions(out).reshape(2, 34, 9, 3).norm(dim=-1)
+    torch.testing.assert_close(unit, torch.ones_like(unit))
+
+
+def test_paper_models_keep_unit_scale(small_split):
+    m = _model("tiny_paper")
+    m.set_pose_statistics(small_split.mean_dir, small_split.poses)
+    assert torch.equal(m.pose_scale, torch.ones(27))
+
+
+@pytest.mark.parametrize("prediction", ["eps", "x0"])
+def test_temporal_losses_add_exactly_their_term(prediction, small_split):
+    b = small_split.batch(torch.arange(4))
+    base = _model(prediction=prediction)
+    vel = _model(prediction=prediction, velocity_loss=2.0)
+    vel.load_state_dict(base.state_dict())
+    l0 = base.loss(b, generator=torch.Generator().manual_seed(5))
+    l1 = vel.loss(b, generator=torch.Generator().manual_seed(5))
+    assert float(l1) > float(l0)
+    # recompute the velocity term by hand with the same draws
+    g = torch.Generator().manual_seed(5)
+    x0 = base.normalize(b["poses"])
+    ctx = base.context(x0[:, :4], b["audio"])
+    drop = torch.rand(4, generator=g) < base.cfg.null_cond_prob
+    ctx = torch.where(drop[:, None, None], base.null(4), ctx)
+    t = base.schedule.uniform_sample_t(4, generator=g)
+    noise = torch.randn(x0.shape, generator=g)
+    x_t = base.schedule.sqrt_alpha_bars[t][:, None, None] * x0 + base.schedule.sqrt_one_minus_alpha_bars[t][:, None, None] * noise
+    _, x0_hat = base.predict(x_t, t, ctx)
+    err = (x0_hat.diff(dim=1) - x0.diff(dim=1)) ** 2
+    w = 1.0 if prediction == "x0" else base.schedule.alpha_bars[t][:, None, None]
+    torch.testing.assert_close(l1 - l0, 2.0 * (w * err).mean(), atol=1e-5, rtol=1e-4)
+
+
+def test_t_per_clip_equals_a_repeated_batch(small_split):
+    b = small_split.batch(torch.arange(3))
+    m = _model()
+    m.eval()  # BatchNorm in eval mode: the encoder's output does not depend on the batch
+    a = m.loss(b, generator=torch.Generator().manual_seed(2), t_per_clip=4)
+    rep = {k: v.repeat_interleave(4, 0) for k, v in b.items()}
+    c = m.loss(rep, generator=torch.Generator().manual_seed(2))
+    torch.testing.assert_close(a, c)
+    with pytest.raises(ValueError, match="t_per_clip"):
+        m.loss(b, t_per_clip=0)
+
+
+def test_lr_schedule_warms_up_and_decays_to_the_ratio():
+    f = [lr_factor(k, 1000, warmup_steps=100, final_lr_ratio=0.05) for k in range(1000)]
+    assert f[0] == pytest.approx(0.01) and f[99] == pytest.approx(1.0)
+    assert all(a >= b for a, b in zip(f[100:], f[101:]))              # non-increasing after warm-up
+    assert f[-1] == pytest.approx(0.05, abs=1e-3)
+    assert lr_factor(500, 1000) == 1.0                                  # the paper: constant
+
+
+def test_ema_is_the_warmed_up_moving_average():
+    net = torch.nn.Linear(2, 1, bias=False)
+    ema = _EMA(net, decay=0.9)
+    want = net.weight.detach().clone()
+    for k in range(1, 30):
+        with torch.no_grad():
+            net.weight.add_(1.0)
+        ema.update(net)
+        d = min(0.9, (1 + k) / (10 + k))
+        want = d * want + (1 - d) * net.weight.detach()
+    torch.testing.assert_close(ema.shadow["weight"], want)
+    assert float((net.weight - ema.shadow["weight"]).abs().min()) > 1.0   # it lags the live weights
+
+
+def test_training_with_ema_ends_on_the_averaged_weights(small_split):
+    m = _model()
+    h = train(m, small_split, steps=3, batch_size=4, progress=False, ema_decay=0.5, seed=1)
+    m2 = _model()
+    train(m2, small_split, steps=3, batch_size=4, progress=False, seed=1)
+    assert len(h["loss"]) == 3
+    diff = max(float((a - b).abs().max()) for a, b in zip(m.parameters(), m2.parameters()))
+    assert diff > 0  # the EMA weights are not the live ones
+
+
+def test_course_recipe_trains_and_round_trips(tmp_path, small_split):
+    m = _model()
+    h = train(m, small_split, steps=4, batch_size=4, progress=False, seed=0, **RECIPES["course"])
+    assert all(math.isfinite(v) for v in h["loss"])
+    assert h["lr"][0] < h["lr"][-1] <= 5e-4 * 4 / RECIPES["course"]["warmup_steps"] + 1e-12  # warming up
+    ck = save_model(m, tmp_path / "ck")
+    m2 = load_model(ck)
+    torch.testing.assert_close(m2.pose_scale, m.pose_scale)
+    torch.testing.assert_close(m2.mean_dir, small_split.mean_dir)
+    assert float((m2.pose_scale - 1).abs().max()) > 0.1
+
+
+def test_audio_augment_is_seeded_leaves_input_and_keeps_shape(small_split):
+    a = small_split.audio[:4].clone()
+    aug = AudioAugment()
+    x = aug(a, generator=torch.Generator().manual_seed(0))
+    y = aug(a, generator=torch.Generator().manual_seed(0))
+    z = aug(a, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(x, y) and not torch.equal(x, z)
+    assert torch.equal(a, small_split.audio[:4]) and x.shape == a.shape and torch.isfinite(x).all()
+    # gain alone: the level changes by a factor within the dB range
+    g = AudioAugment(p_tilt=0, p_reverb=0, p_noise=0, p_polarity=0, gain_db=(-6.0, -6.0))(a)
+    torch.testing.assert_close(g, a * 10 ** (-6 / 20))
+    for bad in (dict(p_noise=1.5), dict(gain_db=(3.0, -3.0)), dict(tilt=(-1.0, 0.5))):
+        with pytest.raises(ValueError):
+            AudioAugment(**bad)
+    with pytest.raises(ValueError, match="audio"):
+        aug(a[0])
+
+
+def test_error_by_t_obeys_the_eps_x0_identity(small_split):
+    m = _model("tiny_paper")
+    r = error_by_t(m, small_split, ts=(1, 10, 50), n=4)
+    ab = m.schedule.alpha_bars
+    for t, e, x in zip(r["t"], r["eps_mse"], r["x0_mse"]):
+        # x0_hat - x0 = -sqrt((1 - ab) / ab) (eps_hat - eps)
+        assert x == pytest.approx(e * float((1 - ab[t]) / ab[t]), rel=1e-3)
+    with pytest.raises(ValueError, match="t must be"):
+        error_by_t(m, small_split, ts=(0,), n=2)
