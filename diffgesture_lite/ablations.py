@@ -1,11 +1,14 @@
 """The supplementary's ablations at tiny scale: Table 2 (context) and Table 3 (backbone).
 
-Every run trains the tiny preset for the same number of steps (same batch, seed and data), then
-is evaluated like the shipped model: on the synthetic test split with DDPM-500, smooth sampling
-(the authors' quadratic schedule, t0 = 25) and guidance 1.15. Results go to ``benchmarks/results/ablations.json``; a run already there with
-the same budget is not repeated (so the script can be resumed).
+Every run trains the tiny preset with the course's recipe (``train.RECIPES["course"]`` on 192
+training talks, the way the shipped model is trained) for the same number of steps, batch and
+data, once per seed, then is evaluated like the shipped model: on the synthetic test split with
+DDPM-500, smooth sampling (the authors' quadratic schedule, t0 = 25) and guidance 1.15. Results
+go to ``benchmarks/results/ablations.json``: per setting the mean over seeds, its standard error
+and every seed's run. A seed already there with the same budget is not repeated (the script can
+be resumed).
 
-    python -m benchmarks.ablations [--steps 1000] [--only 100 010 gru ...]
+    python -m benchmarks.ablations [--steps 1500] [--seeds 0 1] [--only 100 010 gru ...]
 
 (the script in ``benchmarks/`` is a thin front for :func:`main` here).
 """
@@ -24,14 +27,16 @@ from .data import SyntheticCoSpeech
 from .evaluate import evaluate
 from .metrics import load_feature_extractor
 from .model import DiffGesture
-from .train import train
+from .train import RECIPES, train
 
-__all__ = ["CONTEXTS", "BACKBONES", "PAPER_TABLE2", "PAPER_TABLE3", "RESULTS", "run_name", "config_for",
+__all__ = ["summarise", "TRAIN_TALKS", "METRICS", "CONTEXTS", "BACKBONES", "PAPER_TABLE2", "PAPER_TABLE3", "RESULTS", "run_name", "config_for",
            "run_one", "runs", "load_results", "main", "EVAL_SAMPLING", "SAMPLER_NAME"]
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "ablations.json"
 EVAL_SAMPLING = dict(sampler="ddpm", noise="smooth", t0=25, schedule="quadratic", guidance=1.15)
 SAMPLER_NAME = "ddpm-500, smooth t0=25, guidance 1.15"
+TRAIN_TALKS = 192
+METRICS = ("FGD", "BC", "Diversity", "acceleration", "jerk")
 CONTEXTS = ("000", "001", "010", "100", "011", "101", "110", "111")
 BACKBONES = ("gru", "conv")
 
@@ -57,15 +62,30 @@ def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) 
     torch.manual_seed(seed)
     model = DiffGesture(cfg)
     hist = train(model, data["train"], data["val"], steps=steps, batch_size=32, seed=seed, val_every=steps,
-                 progress=False)
+                 progress=False, **RECIPES["course"])
     t = time.perf_counter()
-    res = evaluate(model, data["test"], data["train"], ae, controls=False, seed=seed, **EVAL_SAMPLING)
+    res = evaluate(model, data["test"], data["train48"], ae, controls=False, seed=seed, **EVAL_SAMPLING)
     row = res["rows"]["DiffGesture (tiny)"]
     return {"context": context, "backbone": backbone, "steps": steps, "seed": seed,
             "n_parameters": model.n_parameters(), "train_seconds": round(hist["seconds"], 1),
             "eval_seconds": round(time.perf_counter() - t, 1), "val_loss": hist["val_loss"][-1],
             "metrics": row, "ground_truth": res["rows"]["ground truth"], "sampler": SAMPLER_NAME,
-            "torch": torch.__version__, "threads": torch.get_num_threads()}
+            "recipe": "course", "train_talks": TRAIN_TALKS, "torch": torch.__version__,
+            "threads": torch.get_num_threads()}
+
+
+def summarise(seed_runs: list[dict]) -> dict:
+    """Mean and standard error over seeds of every metric (se is NaN for one seed)."""
+    import math
+
+    out = {"metrics": {}, "metrics_se": {}}
+    for k in METRICS:
+        v = [r["metrics"][k] for r in seed_runs]
+        mean = sum(v) / len(v)
+        out["metrics"][k] = mean
+        out["metrics_se"][k] = (math.sqrt(sum((x - mean) ** 2 for x in v) / (len(v) - 1) / len(v))
+                                if len(v) > 1 else float("nan"))
+    return out
 
 
 def runs(only=None) -> list[tuple[str, str]]:
@@ -85,25 +105,36 @@ def load_results(path: str | Path | None = None) -> dict:
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     p.add_argument("--only", nargs="*", default=None, help="contexts (e.g. 010), backbones, or run names")
     p.add_argument("--out", type=Path, default=RESULTS)
     args = p.parse_args(argv)
-    results = json.loads(args.out.read_text()) if args.out.exists() else {}
-    data = {s: SyntheticCoSpeech(s) for s in ("train", "val", "test")}
+    data = {"train": SyntheticCoSpeech("train", n_talks=TRAIN_TALKS), "train48": SyntheticCoSpeech("train"),
+            "val": SyntheticCoSpeech("val"), "test": SyntheticCoSpeech("test")}
     ae = load_feature_extractor()
-    for context, backbone in runs(args.only):
-        name = run_name(context, backbone)
-        done = results.get(name, {})
-        if (done.get("steps"), done.get("seed"), done.get("sampler")) == (args.steps, args.seed, SAMPLER_NAME):
-            print(f"{name}: done already")
-            continue
-        t = time.perf_counter()
-        results[name] = run_one(context, backbone, args.steps, args.seed, data, ae)
-        m = results[name]["metrics"]
-        print(f"{name}: FGD {m['FGD']:.3f} BC {m['BC']:.3f} Div {m['Diversity']:.2f} ({time.perf_counter() - t:.0f} s)",
-              flush=True)
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2))
-    return results
+    for seed in args.seeds:
+        for context, backbone in runs(args.only):
+            name = run_name(context, backbone)
+            results = json.loads(args.out.read_text()) if args.out.exists() else {}
+            entry = results.get(name, {})
+            seed_runs = [r for r in entry.get("runs", []) if (r["steps"], r["sampler"]) == (args.steps, SAMPLER_NAME)]
+            if any(r["seed"] == seed for r in seed_runs):
+                print(f"{name} seed {seed}: done already")
+                continue
+            t = time.perf_counter()
+            r = run_one(context, backbone, args.steps, seed, data, ae)
+            m = r["metrics"]
+            print(f"{name} seed {seed}: FGD {m['FGD']:.3f} BC {m['BC']:.3f} Div {m['Diversity']:.2f} "
+                  f"jerk {m['jerk']:.1f} ({time.perf_counter() - t:.0f} s)", flush=True)
+            results = json.loads(args.out.read_text()) if args.out.exists() else {}  # another process may write too
+            entry = results.get(name, {})
+            seed_runs = [x for x in entry.get("runs", []) if (x["steps"], x["sampler"]) == (args.steps, SAMPLER_NAME)
+                         and x["seed"] != seed] + [r]
+            seed_runs.sort(key=lambda x: x["seed"])
+            results[name] = {"context": context, "backbone": backbone, "steps": args.steps, "sampler": SAMPLER_NAME,
+                             "seeds": [x["seed"] for x in seed_runs], "n_parameters": r["n_parameters"],
+                             "ground_truth": r["ground_truth"], **summarise(seed_runs), "runs": seed_runs}
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(results, indent=2))
+    return json.loads(args.out.read_text())

@@ -21,7 +21,7 @@ def small_data():
 
 def _model(**kw):
     torch.manual_seed(0)
-    return DiffGesture(preset("tiny", diffusion_steps=20, **kw))
+    return DiffGesture(preset("tiny_paper", diffusion_steps=20, **kw))  # the paper recipe: lr from step 1
 
 
 def test_round_trip_gives_identical_samples(tmp_path, small_data):
