@@ -9,6 +9,7 @@ from .denoiser import ConvDenoiser, GestureTransformer, GRUDenoiser
 from .diffusion import VarianceSchedule, ddim_sample, ddpm_sample, p_sample, q_sample
 from .encoder import WavEncoder
 from .model import DiffGesture
+from .sampling import SamplingConfig
 from .skeleton import TED_EXPRESSIVE, TED_GESTURE, Skeleton, get_skeleton
 from .stabilizer import (
     Constant,
@@ -22,7 +23,7 @@ from .stabilizer import (
 
 __all__ = [
     "ConvDenoiser", "Constant", "DiffGesture", "GestureTransformer", "GRUDenoiser", "ModelConfig",
-    "Naive", "NoiseStrategy", "Skeleton", "Smooth", "SpeakerEncoder", "SyntheticCoSpeech",
+    "Naive", "NoiseStrategy", "SamplingConfig", "Skeleton", "Smooth", "SpeakerEncoder", "SyntheticCoSpeech",
     "TED_EXPRESSIVE", "TED_GESTURE", "TextEncoder", "Thresholding", "VarianceSchedule", "WavEncoder",
     "ddim_sample", "ddpm_sample", "get_skeleton", "make_strategy", "p_sample", "preset",
     "property1_check", "q_sample",

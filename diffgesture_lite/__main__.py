@@ -1,7 +1,11 @@
 """Command line: ``python -m diffgesture_lite <command>`` (console script ``diffgesture-lite``).
 
-Commands: ``demo``, ``generate``, ``train``, ``train-ae``, ``evaluate``. Bad input ends with a
-non-zero exit status and one line on stderr saying what was wrong.
+Commands: ``demo``, ``generate``, ``train``, ``train-ae``, ``evaluate``. A user's mistake (a
+missing or unreadable file, a bad value) ends with exit status 2 and one line on stderr saying
+what was wrong; anything else is a bug and shows its traceback. The choices of every option come
+from the package's registries (strategies, ramps, samplers, presets, backbones, skeletons), the
+sampling defaults from :class:`~diffgesture_lite.sampling.SamplingConfig`. Warnings of the
+libraries underneath (librosa, audioread, ...) are not shown; the package's own are.
 """
 
 from __future__ import annotations
@@ -10,13 +14,23 @@ import argparse
 import json
 import sys
 import time
+import warnings
 from pathlib import Path
 
-__all__ = ["main"]
+__all__ = ["main", "UsageError"]
 
 
 class UsageError(Exception):
-    """Bad input from the user: reported as one line, no traceback."""
+    """Bad input from the user: reported as one line, no traceback, exit status 2."""
+
+
+def _user_input(what: str, fn, *args, **kwargs):
+    """``fn(*args, **kwargs)``; a ValueError / FileNotFoundError it raises is the user's input
+    (``what``) being wrong, so it becomes a UsageError."""
+    try:
+        return fn(*args, **kwargs)
+    except (ValueError, FileNotFoundError) as e:
+        raise UsageError(f"{what}: {e}" if what else str(e)) from None
 
 
 def _positive(kind):
@@ -40,7 +54,7 @@ def cmd_train(args) -> dict:
     import torch
 
     from .checkpoint import save_model
-    from .config import preset
+    from .config import context_flags, preset
     from .data import SyntheticCoSpeech
     from .model import DiffGesture
     from .train import train
@@ -48,11 +62,8 @@ def cmd_train(args) -> dict:
     out = Path(args.out)
     if (out / "model.safetensors").exists() and not args.overwrite:
         raise UsageError(f"{out} already holds a checkpoint; pass --overwrite to replace it")
-    ctx = args.context
-    if len(ctx) != 3 or set(ctx) - {"0", "1"}:
-        raise UsageError(f"--context takes three 0/1 digits (audio, text, speaker), got {ctx!r}")
-    cfg = preset(args.preset, backbone=args.backbone, use_audio=ctx[0] == "1", use_text=ctx[1] == "1",
-                 use_speaker=ctx[2] == "1")
+    flags = _user_input("--context", context_flags, args.context)
+    cfg = preset(args.preset, backbone=args.backbone, **flags)
     torch.manual_seed(args.seed)
     tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed)
     va = SyntheticCoSpeech("val", cfg.skeleton, seed=args.data_seed)
@@ -103,13 +114,16 @@ def _load(model_dir):
         raise UsageError(str(e)) from None
 
 
-def _sample_kw(args) -> dict:
-    return dict(noise=args.strategy, t0=args.t0, schedule=args.schedule, guidance=args.guidance,
-                sampler=args.sampler, steps=args.steps)
+def _sampling(args, model):
+    """The SamplingConfig of the command line's options, validated for ``model``."""
+    from .sampling import SamplingConfig
+
+    kw = {k: getattr(args, k) for k in SamplingConfig.field_names()}
+    return _user_input("", model.resolve_sampling, **kw)
 
 
 def _render(path: Path, audio, dirs_list, titles, onsets, skeleton):
-    from .data import FPS
+    from .clip import FPS
     from .skeleton import animate, dirs_to_joints, save_gif
 
     joints = [dirs_to_joints(d, skeleton) for d in dirs_list]
@@ -117,15 +131,12 @@ def _render(path: Path, audio, dirs_list, titles, onsets, skeleton):
     return save_gif(anim, path, fps=FPS)
 
 
-def _generate(model, audio, args):
-    import torch
-
+def _generate(model, audio, sampling):
     from .longseq import generate_long
     from .skeleton import normalize_dirs
 
-    g = torch.Generator().manual_seed(args.seed)
     t = time.perf_counter()
-    poses = generate_long(model, audio, generator=g, **_sample_kw(args))  # (T, C) model space
+    poses = generate_long(model, audio, sampling=sampling)  # (T, C) model space
     seconds = time.perf_counter() - t
     dirs = normalize_dirs(poses + model.mean_dir, model.cfg.skeleton).numpy()
     return dirs, seconds
@@ -134,7 +145,7 @@ def _generate(model, audio, args):
 def cmd_generate(args) -> dict:
     import numpy as np
 
-    from .data import FPS
+    from .clip import FPS
     from .longseq import load_audio
     from .metrics import audio_beats
     from .skeleton import dirs_to_joints
@@ -144,9 +155,9 @@ def cmd_generate(args) -> dict:
         raise UsageError(f"--out must end in .gif or .npz, got {out.name!r}")
     if out.exists() and not args.overwrite:
         raise UsageError(f"{out} exists; pass --overwrite to replace it")
-    audio = load_audio(args.audio)
+    audio = _user_input("--audio", load_audio, args.audio)
     model = _load(args.model)
-    dirs, seconds = _generate(model, audio, args)
+    dirs, seconds = _generate(model, audio, _sampling(args, model))
     sk = model.cfg.skeleton
     if out.suffix.lower() == ".npz":
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -160,22 +171,24 @@ def cmd_generate(args) -> dict:
 def cmd_demo(args) -> dict:
     import numpy as np
 
-    from .data import FPS, SR, make_talk
+    from .clip import FPS, SR
+    from .data import make_talk
     from .metrics import audio_beats, beat_consistency, jitter, train_mean_change
     from .skeleton import dirs_to_joints
 
     t_all = time.perf_counter()
     out = Path(args.out_dir)
     model = _load(args.model)
+    sampling = _sampling(args, model)
     sk = model.cfg.skeleton
-    talk = make_talk(args.talk, "test", sk, seconds=args.seconds)
+    talk = _user_input("--talk", make_talk, args.talk, "test", sk, seconds=args.seconds)
     audio = talk.audio[: int(talk.seconds * SR)]
-    dirs, seconds = _generate(model, audio, args)
+    dirs, seconds = _generate(model, audio, sampling)
     mc = train_mean_change(sk)
     onsets = audio_beats(audio)[0]
     T = len(dirs)
     report = {
-        "talk": args.talk, "seconds_of_audio": round(T / FPS, 2), "sampling": _sample_kw(args) | {"seed": args.seed},
+        "talk": args.talk, "seconds_of_audio": round(T / FPS, 2), "sampling": sampling.to_dict(),
         "BC": {"generated": beat_consistency(dirs[None], mc, onsets=[onsets], skeleton=sk),
                "ground_truth": beat_consistency(talk.dirs[None, :T], mc, onsets=[onsets], skeleton=sk)},
         "jitter": {"generated": jitter(dirs, sk), "ground_truth": jitter(talk.dirs[:T], sk)},
@@ -198,27 +211,34 @@ def cmd_evaluate(args) -> dict:
     from .evaluate import evaluate, results_table, save_result, write_between_markers
 
     model = _load(args.model)
-    res = evaluate(model, seed=args.seed, **_sample_kw(args))
+    if args.readme and not Path(args.readme).is_file():
+        raise UsageError(f"--readme: no file at {args.readme}")
+    res = evaluate(model, sampling=_sampling(args, model))
     save_result(res, args.out)
     table = results_table(res)
     print(table)
     if args.readme:
-        write_between_markers(args.readme, "results", table)
+        _user_input("--readme", write_between_markers, args.readme, "results", table)
         print(f"updated the results table in {args.readme}")
     return res
 
 
 def _add_sampling(p):
-    from .stabilizer import SCHEDULES, STRATEGIES
+    """The SamplingConfig's fields as options, with its defaults and its registries' choices."""
+    from .sampling import RAMPS, SAMPLERS, STRATEGIES, SamplingConfig
 
-    p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped assets/tiny_model)")
-    p.add_argument("--strategy", default="smooth", choices=STRATEGIES, help="stabilizer noise strategy")
-    p.add_argument("--schedule", default="quadratic", choices=sorted(SCHEDULES), help="smooth-sampling schedule")
-    p.add_argument("--t0", type=int, default=25)
-    p.add_argument("--guidance", type=float, default=1.15)
-    p.add_argument("--sampler", default="ddpm", choices=["ddpm", "ddim"])
-    p.add_argument("--steps", type=_positive(int), default=50, help="DDIM steps")
-    p.add_argument("--seed", type=int, default=0)
+    d = SamplingConfig()
+    p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped tiny model)")
+    p.add_argument("--strategy", default=d.strategy, choices=STRATEGIES,
+                   help=f"stabilizer noise strategy (default {d.strategy})")
+    p.add_argument("--ramp", default=d.ramp, choices=sorted(RAMPS), help=f"smooth-sampling ramp (default {d.ramp})")
+    p.add_argument("--t0", type=int, default=d.t0, help="stabilizer threshold step (default: 25, or T if smaller)")
+    p.add_argument("--guidance", type=float, default=d.guidance,
+                   help="classifier-free guidance scale (default: the model's, 1.15)")
+    p.add_argument("--sampler", default=d.sampler, choices=SAMPLERS, help=f"default {d.sampler} (all T steps)")
+    p.add_argument("--ddim-steps", type=int, default=d.ddim_steps, help=f"DDIM steps (default {d.ddim_steps})")
+    p.add_argument("--eta", type=float, default=d.eta, help=f"DDIM eta, 0 deterministic (default {d.eta:g})")
+    p.add_argument("--seed", type=int, default=d.seed)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -232,6 +252,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .config import BACKBONES, PRESETS
+    from .resources import asset_path, results_path
+    from .skeleton import SKELETONS
+
     p = _Parser(prog="diffgesture-lite", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -250,30 +274,32 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=cmd_generate)
 
     e = sub.add_parser("evaluate", help="FGD / BC / Diversity / jitter on the synthetic test split")
-    e.add_argument("--out", default="benchmarks/results/eval_tiny.json")
+    e.add_argument("--out", default=str(results_path("eval_tiny.json")),
+                   help="result JSON (default: the package's results/eval_tiny.json)")
     e.add_argument("--readme", default=None, help="README to update between <!-- results --> markers")
     _add_sampling(e)
     e.set_defaults(func=cmd_evaluate)
 
     t = sub.add_parser("train", help="train a model on the synthetic talks")
-    t.add_argument("--preset", default="tiny", choices=["tiny", "ted_gesture", "ted_expressive"])
+    t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
     t.add_argument("--out", required=True, help="checkpoint folder to write")
-    t.add_argument("--steps", type=_positive(int), default=6000)
+    t.add_argument("--steps", type=_positive(int), default=6000, help="training steps")
     t.add_argument("--minutes", type=_positive(float), default=None, help="time budget (stops early)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--data-seed", type=int, default=0)
     t.add_argument("--batch-size", type=_positive(int), default=32)
     t.add_argument("--val-every", type=_positive(int), default=500)
-    t.add_argument("--backbone", default="transformer", choices=["transformer", "gru", "conv"])
+    t.add_argument("--backbone", default="transformer", choices=BACKBONES)
     t.add_argument("--context", default="100", help="audio/text/speaker as 0/1 digits (Table 2), default 100")
     t.add_argument("--overwrite", action="store_true")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
 
     a = sub.add_parser("train-ae", help="train the FGD pose auto-encoder")
-    a.add_argument("--out", default="assets/pose_ae")
-    a.add_argument("--skeleton", default="ted_gesture", choices=["ted_gesture", "ted_expressive"])
-    a.add_argument("--steps", type=_positive(int), default=3000)
+    a.add_argument("--out", default=str(asset_path("pose_ae")),
+                   help="path stem of .safetensors / .json (default: the package's assets/pose_ae)")
+    a.add_argument("--skeleton", default="ted_gesture", choices=sorted(SKELETONS))
+    a.add_argument("--steps", type=_positive(int), default=3000, help="training steps")
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--data-seed", type=int, default=0)
     a.add_argument("--overwrite", action="store_true")
@@ -285,11 +311,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        args.func(args)
-    except (UsageError, FileNotFoundError, ValueError) as e:
-        print(f"diffgesture-lite {args.command}: error: {e}", file=sys.stderr)
-        return 2
+    with warnings.catch_warnings():
+        # third-party warnings (librosa's PySoundFile / audioread notes, ...) are not the user's
+        # business; the package's own warnings still show
+        warnings.simplefilter("ignore")
+        warnings.filterwarnings("default", module=r"diffgesture_lite(\.|$)")
+        try:
+            args.func(args)
+        except UsageError as e:   # only the user's mistakes: a bug raises with its traceback
+            print(f"diffgesture-lite {args.command}: error: {e}", file=sys.stderr)
+            return 2
     return 0
 
 

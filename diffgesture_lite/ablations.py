@@ -1,9 +1,11 @@
 """The supplementary's ablations at tiny scale: Table 2 (context) and Table 3 (backbone).
 
 Every run trains the tiny preset for the same number of steps (same batch, seed and data), then
-is evaluated like the shipped model: on the synthetic test split with DDPM-500, smooth sampling
-(the authors' quadratic schedule, t0 = 25) and guidance 1.15. Results go to ``benchmarks/results/ablations.json``; a run already there with
-the same budget is not repeated (so the script can be resumed).
+is evaluated like the shipped model: on the synthetic test split with the default
+:class:`~diffgesture_lite.sampling.SamplingConfig` (DDPM-500, smooth sampling with the authors'
+quadratic ramp and t0 = 25, guidance 1.15). Results go to the package's
+``diffgesture_lite/results/ablations.json`` (shipped, read by notebook 08); a run already there
+with the same budget and sampler is not repeated (so the script can be resumed).
 
     python -m benchmarks.ablations [--steps 1000] [--only 100 010 gru ...]
 
@@ -19,21 +21,22 @@ from pathlib import Path
 
 import torch
 
-from .config import preset
+from .config import BACKBONES, context_flags, preset
 from .data import SyntheticCoSpeech
 from .evaluate import evaluate
 from .metrics import load_feature_extractor
 from .model import DiffGesture
+from .resources import results_path
+from .sampling import SamplingConfig
 from .train import train
 
-__all__ = ["CONTEXTS", "BACKBONES", "PAPER_TABLE2", "PAPER_TABLE3", "RESULTS", "run_name", "config_for",
-           "run_one", "runs", "load_results", "main", "EVAL_SAMPLING", "SAMPLER_NAME"]
+__all__ = ["CONTEXTS", "TABLE3_BACKBONES", "PAPER_TABLE2", "PAPER_TABLE3", "RESULTS", "run_name",
+           "config_for", "run_one", "runs", "load_results", "main", "EVAL_SAMPLING", "sampler_name"]
 
-RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "ablations.json"
-EVAL_SAMPLING = dict(sampler="ddpm", noise="smooth", t0=25, schedule="quadratic", guidance=1.15)
-SAMPLER_NAME = "ddpm-500, smooth t0=25, guidance 1.15"
+RESULTS = results_path("ablations.json")
+EVAL_SAMPLING = SamplingConfig()   # the defaults: how the shipped model is evaluated
 CONTEXTS = ("000", "001", "010", "100", "011", "101", "110", "111")
-BACKBONES = ("gru", "conv")
+TABLE3_BACKBONES = tuple(b for b in BACKBONES if b != "transformer")  # against Table 2's "100"
 
 # the paper's numbers (TED Gesture) for the notebook's side-by-side
 PAPER_TABLE2 = {  # audio/text/speaker -> FGD, BC, Diversity
@@ -48,8 +51,12 @@ def run_name(context: str, backbone: str) -> str:
 
 
 def config_for(context: str, backbone: str):
-    return preset("tiny", backbone=backbone, use_audio=context[0] == "1", use_text=context[1] == "1",
-                  use_speaker=context[2] == "1")
+    return preset("tiny", backbone=backbone, **context_flags(context))
+
+
+def sampler_name(num_steps: int = 500) -> str:
+    """How the runs are evaluated, as recorded in the results (``"ddpm-500, smooth t0=25, guidance 1.15"``)."""
+    return EVAL_SAMPLING.resolve(num_steps, preset("tiny").guidance).describe(num_steps)
 
 
 def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) -> dict:
@@ -59,17 +66,18 @@ def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) 
     hist = train(model, data["train"], data["val"], steps=steps, batch_size=32, seed=seed, val_every=steps,
                  progress=False)
     t = time.perf_counter()
-    res = evaluate(model, data["test"], data["train"], ae, controls=False, seed=seed, **EVAL_SAMPLING)
+    res = evaluate(model, data["test"], data["train"], ae, controls=False,
+                   sampling=EVAL_SAMPLING.replace(seed=seed))
     row = res["rows"]["DiffGesture (tiny)"]
     return {"context": context, "backbone": backbone, "steps": steps, "seed": seed,
             "n_parameters": model.n_parameters(), "train_seconds": round(hist["seconds"], 1),
             "eval_seconds": round(time.perf_counter() - t, 1), "val_loss": hist["val_loss"][-1],
-            "metrics": row, "ground_truth": res["rows"]["ground truth"], "sampler": SAMPLER_NAME,
+            "metrics": row, "ground_truth": res["rows"]["ground truth"], "sampler": res["sampler"],
             "torch": torch.__version__, "threads": torch.get_num_threads()}
 
 
 def runs(only=None) -> list[tuple[str, str]]:
-    todo = [(c, "transformer") for c in CONTEXTS] + [("100", b) for b in BACKBONES]
+    todo = [(c, "transformer") for c in CONTEXTS] + [("100", b) for b in TABLE3_BACKBONES]
     if only:
         todo = [(c, b) for c, b in todo if c in only or b in only or run_name(c, b) in only]
     return todo
@@ -96,7 +104,7 @@ def main(argv=None) -> dict:
     for context, backbone in runs(args.only):
         name = run_name(context, backbone)
         done = results.get(name, {})
-        if (done.get("steps"), done.get("seed"), done.get("sampler")) == (args.steps, args.seed, SAMPLER_NAME):
+        if (done.get("steps"), done.get("seed"), done.get("sampler")) == (args.steps, args.seed, sampler_name()):
             print(f"{name}: done already")
             continue
         t = time.perf_counter()

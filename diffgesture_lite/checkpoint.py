@@ -17,12 +17,12 @@ import torch
 from . import __version__
 from .config import ModelConfig
 from .model import DiffGesture
+from .resources import DEFAULT_MODEL_PATH
 
 __all__ = ["save_model", "load_model", "CheckpointError", "DEFAULT_MODEL_PATH", "FORMAT"]
 
 FORMAT = "diffgesture_lite/1"
 WEIGHTS, META = "model.safetensors", "model.json"
-DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[1] / "assets" / "tiny_model"
 
 
 class CheckpointError(ValueError):
@@ -72,7 +72,7 @@ def save_model(model: DiffGesture, path: str | Path, mean_dir: torch.Tensor | No
 
 
 def load_model(path: str | Path | None = None, device: str | torch.device = "cpu") -> DiffGesture:
-    """Load a checkpoint folder (default: the shipped tiny model in ``assets/tiny_model``).
+    """Load a checkpoint folder (default: the shipped tiny model, package data ``assets/tiny_model``).
 
     The returned model is in eval mode, with ``model.mean_dir`` (pose_dim,) and ``model.meta``.
     """

@@ -16,6 +16,15 @@ __all__ = ["ModelConfig", "preset", "PRESETS", "BACKBONES"]
 BACKBONES = ("transformer", "gru", "conv")
 
 
+def context_flags(code: str) -> dict[str, bool]:
+    """The inverse of :attr:`ModelConfig.context_code`: Table 2's three 0/1 digits (audio, text,
+    speaker) as ``ModelConfig`` fields, e.g. ``"101"`` -> ``use_audio=True, use_text=False,
+    use_speaker=True``."""
+    if not isinstance(code, str) or len(code) != 3 or set(code) - {"0", "1"}:
+        raise ValueError(f"a context code is three 0/1 digits (audio, text, speaker), e.g. '100', got {code!r}")
+    return {"use_audio": code[0] == "1", "use_text": code[1] == "1", "use_speaker": code[2] == "1"}
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Everything needed to build a :class:`~diffgesture_lite.model.DiffGesture`.

@@ -28,23 +28,20 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .clip import AUDIO_LEN, FPS, N_POSES, N_PRE_POSES, SR
 from .skeleton import Skeleton, get_skeleton, normalize_dirs
 
 __all__ = [
     "FPS", "SR", "N_POSES", "N_PRE_POSES", "AUDIO_LEN", "STRIDE", "VOCAB", "ICONIC_TOKENS",
-    "N_SPEAKERS", "MAX_ONSETS", "Talk", "SyntheticCoSpeech", "train_mean_dir", "window_onsets",
+    "N_SPEAKERS", "MAX_STRESSED_ONSETS", "Talk", "SyntheticCoSpeech", "train_mean_dir",
+    "window_stressed_onsets", "clear_caches",
 ]
 
-FPS = 15                 # motion frame rate (frames / s)
-SR = 16000               # audio sample rate (samples / s)
-N_POSES = 34             # frames per clip
-N_PRE_POSES = 4          # seed ("initial") poses per clip
-AUDIO_LEN = 36267        # ceil(34 / 15 * 16000): audio samples per clip (Table 1)
 STRIDE = 10              # training windows are cut every 10 frames
 VOCAB = ("<sil>", "big", "me", "up") + tuple(f"w{i}" for i in range(4, 40))
 ICONIC_TOKENS = {"big": 1, "me": 2, "up": 3}
 N_SPEAKERS = 8
-MAX_ONSETS = 24          # stressed onsets a 2.27 s window can hold, NaN-padded
+MAX_STRESSED_ONSETS = 24  # stressed onsets a 2.27 s window can hold, NaN-padded
 SPLITS = {"train": 0, "val": 1, "test": 2}
 DEFAULT_TALKS = {"train": 48, "val": 8, "test": 10}
 
@@ -116,7 +113,9 @@ def _script(rng: np.random.Generator, seconds: float) -> dict:
             stressed.append(st)
             loud.append(phrase_gain * (rng.uniform(0.75, 1.0) if st else rng.uniform(0.12, 0.25)))
             r = rng.random()
-            tokens.append(1 if r < 0.025 else 2 if r < 0.05 else 3 if r < 0.075 else int(rng.integers(4, len(VOCAB))))
+            big, me, up = ICONIC_TOKENS["big"], ICONIC_TOKENS["me"], ICONIC_TOKENS["up"]  # 2.5 % each
+            tokens.append(big if r < 0.025 else me if r < 0.05 else up if r < 0.075
+                          else int(rng.integers(len(ICONIC_TOKENS) + 1, len(VOCAB))))  # the other words
             burst.append(st and bool(rng.random() < 0.7))  # consonant bursts sharpen stressed onsets
             t += d + rng.uniform(0.02, 0.08)
         t += rng.uniform(0.3, 0.9)  # pause between phrases
@@ -180,10 +179,10 @@ def _mirror(d: np.ndarray) -> np.ndarray:
 
 _BEAT_R = _arm([-0.35, 0.55, 0.55], [0.0, 1.25, 0.35])
 _ENGAGE_R = _arm([0, 0.15, 0.2], [0.0, 0.55, 0.2])
-_ICONIC = {
-    1: _arm([-1.0, 0.5, 0.3], [-1.3, 0.9, 0.0]) + _mirror(_arm([-1.0, 0.5, 0.3], [-1.3, 0.9, 0.0])),  # big
-    2: _arm([0.0, 0.1, 0.7], [1.4, 0.5, -0.4]),                                                 # me
-    3: _arm([-0.3, 1.8, 0.3], [0.0, 2.2, 0.0]),                                                 # up
+_ICONIC = {  # token -> the (9, 3) delta of its iconic gesture
+    ICONIC_TOKENS["big"]: _arm([-1.0, 0.5, 0.3], [-1.3, 0.9, 0.0]) + _mirror(_arm([-1.0, 0.5, 0.3], [-1.3, 0.9, 0.0])),  # big
+    ICONIC_TOKENS["me"]: _arm([0.0, 0.1, 0.7], [1.4, 0.5, -0.4]),                                                 # me
+    ICONIC_TOKENS["up"]: _arm([-0.3, 1.8, 0.3], [0.0, 2.2, 0.0]),                                                 # up
 }
 
 
@@ -302,9 +301,14 @@ def train_mean_dir(skeleton: str | Skeleton = "ted_gesture", seed: int = 0, seco
     return torch.from_numpy(_train_mean(sk.name, seed, float(seconds), int(n)).copy())
 
 
-def window_onsets(item: dict) -> np.ndarray:
+def clear_caches() -> None:
+    """Forget the cached training mean directions (a benchmark times a cold build with this)."""
+    _train_mean.cache_clear()
+
+
+def window_stressed_onsets(item: dict) -> np.ndarray:
     """The stressed-syllable onsets (s, relative to the window start) of a dataset item."""
-    o = item["onsets"]
+    o = item["stressed_onsets"]
     o = o.numpy() if isinstance(o, torch.Tensor) else np.asarray(o)
     return o[~np.isnan(o)]
 
@@ -313,7 +317,7 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
     """Windows of synthetic talks, as the paper cuts TED: 34 frames with stride 10.
 
     Each item is a dict of tensors: ``audio`` (36267,), ``poses`` (34, pose_dim) mean-subtracted
-    direction vectors, ``words`` (34,), ``speaker`` (), ``onsets`` (MAX_ONSETS,) stressed-onset
+    direction vectors, ``words`` (34,), ``speaker`` (), ``stressed_onsets`` (MAX_STRESSED_ONSETS,) stressed-onset
     times in seconds from the window start, NaN-padded, plus ``talk`` and ``start`` (frame).
     The stacked tensors are attributes too (``.audio``, ``.poses``, ...) for fast training loops,
     and the whole talks are in ``.talks`` for long-sequence generation.
@@ -336,7 +340,7 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
         self.skeleton.check_pose_dim(mean_dir, "mean_dir")
         self.mean_dir = torch.as_tensor(mean_dir, dtype=torch.float32)
 
-        audio, poses, words, speaker, onsets, talk_id, start = [], [], [], [], [], [], []
+        audio, poses, words, speaker, stressed, talk_id, start = [], [], [], [], [], [], []
         for k, talk in enumerate(self.talks):
             for s in range(0, len(talk.dirs) - N_POSES + 1, self.stride):
                 a0 = int(round(s * SR / FPS))
@@ -344,18 +348,19 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
                 poses.append(talk.dirs[s:s + N_POSES])
                 words.append(talk.words[s:s + N_POSES])
                 speaker.append(talk.speaker)
-                t0 = s / FPS
-                o = talk.stressed_onsets[(talk.stressed_onsets >= t0) & (talk.stressed_onsets < t0 + N_POSES / FPS)] - t0
-                row = np.full(MAX_ONSETS, np.nan)
-                row[:min(len(o), MAX_ONSETS)] = o[:MAX_ONSETS]
-                onsets.append(row)
+                start_s = s / FPS                                           # window start (s)
+                o = talk.stressed_onsets[(talk.stressed_onsets >= start_s)
+                                         & (talk.stressed_onsets < start_s + N_POSES / FPS)] - start_s
+                row = np.full(MAX_STRESSED_ONSETS, np.nan)
+                row[:min(len(o), MAX_STRESSED_ONSETS)] = o[:MAX_STRESSED_ONSETS]
+                stressed.append(row)
                 talk_id.append(k)
                 start.append(s)
         self.audio = torch.from_numpy(np.stack(audio))                           # (W, 36267)
         self.poses = torch.from_numpy(np.stack(poses)) - self.mean_dir           # (W, 34, C)
         self.words = torch.from_numpy(np.stack(words))                           # (W, 34)
         self.speaker = torch.tensor(speaker, dtype=torch.long)                   # (W,)
-        self.onsets = torch.from_numpy(np.stack(onsets)).float()                 # (W, MAX_ONSETS)
+        self.stressed_onsets = torch.from_numpy(np.stack(stressed)).float()      # (W, MAX_STRESSED_ONSETS)
         self.talk_index = torch.tensor(talk_id)
         self.start_frame = torch.tensor(start)
 
@@ -366,7 +371,7 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
         if not -len(self) <= i < len(self):
             raise IndexError(f"window {i} out of range for {len(self)} windows")
         return {"audio": self.audio[i], "poses": self.poses[i], "words": self.words[i],
-                "speaker": self.speaker[i], "onsets": self.onsets[i],
+                "speaker": self.speaker[i], "stressed_onsets": self.stressed_onsets[i],
                 "talk": self.talk_index[i], "start": self.start_frame[i]}
 
     def batch(self, index) -> dict:

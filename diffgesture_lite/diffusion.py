@@ -23,6 +23,7 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
+from .sampling import check_ddim_steps, check_eta
 from .stabilizer import NoiseStrategy, make_strategy
 
 __all__ = ["extract", "VarianceSchedule", "q_sample", "p_sample", "ddpm_sample", "ddim_sample", "ddim_timesteps"]
@@ -59,10 +60,6 @@ class VarianceSchedule(nn.Module):
         """t ~ U{1, ..., T}, shape (B,)."""
         return torch.randint(1, self.num_steps + 1, (batch_size,), generator=generator, device=device)
 
-    def check_t(self, t: int) -> None:
-        if not 1 <= t <= self.num_steps:
-            raise ValueError(f"t must be in 1..{self.num_steps}, got {t}")
-
 
 def q_sample(schedule: VarianceSchedule, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
     """x_t = sqrt(alphabar_t) x_0 + sqrt(1 - alphabar_t) eps. x0, noise: (B, N, C); t: (B,)."""
@@ -91,15 +88,15 @@ def _start(shape, generator, device, x_T):
 
 
 @torch.no_grad()
-def ddpm_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, noise: str | NoiseStrategy = "naive",
+def ddpm_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, strategy: str | NoiseStrategy = "naive",
                 generator: torch.Generator | None = None, device=None, x_T: torch.Tensor | None = None,
                 return_trajectory: bool = False):
-    """Run the whole reverse chain t = T..1 with the given noise strategy. shape = (B, N, C).
+    """Run the whole reverse chain t = T..1 with the given noise ``strategy``. shape = (B, N, C).
 
     Returns x_0 (B, N, C), or (x_0, trajectory) with the trajectory (T+1, B, N, C) on the CPU,
     index t holding x_t.
     """
-    strategy = make_strategy(noise, num_steps=schedule.num_steps)
+    strategy = make_strategy(strategy, num_steps=schedule.num_steps)
     x = _start(shape, generator, device, x_T)
     traj = [x.cpu()] if return_trajectory else None
     for t in range(schedule.num_steps, 0, -1):
@@ -115,15 +112,14 @@ def ddpm_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, noise: str | N
 
 def ddim_timesteps(num_steps: int, steps: int) -> list[int]:
     """``steps`` evenly spaced timesteps from T down to 1 (strictly decreasing)."""
-    if int(steps) != steps or not 1 <= steps <= num_steps:
-        raise ValueError(f"DDIM steps must be an integer in 1..{num_steps} (the schedule's T), got {steps!r}")
-    ts = torch.linspace(num_steps, 1, int(steps)).round().long().tolist()
+    steps = check_ddim_steps(steps, num_steps)
+    ts = torch.linspace(num_steps, 1, steps).round().long().tolist()
     return sorted(set(ts), reverse=True)
 
 
 @torch.no_grad()
 def ddim_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, steps: int = 50, eta: float = 0.0,
-                noise: str | NoiseStrategy = "naive", generator: torch.Generator | None = None, device=None,
+                strategy: str | NoiseStrategy = "naive", generator: torch.Generator | None = None, device=None,
                 x_T: torch.Tensor | None = None, return_trajectory: bool = False):
     """DDIM (beyond the paper): a deterministic (eta = 0) or stochastic (eta > 0) sampler that
     skips steps. With eta > 0 the noise is drawn through the same strategy interface.
@@ -132,9 +128,8 @@ def ddim_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, steps: int = 5
         sigma   = eta sqrt((1 - ab_prev) / (1 - ab_t)) sqrt(1 - ab_t / ab_prev)
         x_prev  = sqrt(ab_prev) x0_hat + sqrt(1 - ab_prev - sigma^2) eps + sigma z
     """
-    if eta < 0:
-        raise ValueError(f"eta must be >= 0, got {eta}")
-    strategy = make_strategy(noise, num_steps=schedule.num_steps)
+    eta = check_eta(eta)
+    strategy = make_strategy(strategy, num_steps=schedule.num_steps)
     ts = ddim_timesteps(schedule.num_steps, steps)
     x = _start(shape, generator, device, x_T)
     traj = [x.cpu()] if return_trajectory else None

@@ -17,7 +17,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .data import AUDIO_LEN, SR
+from .clip import AUDIO_LEN, SR
 
 __all__ = ["WavEncoder", "TABLE1_SHAPES"]
 

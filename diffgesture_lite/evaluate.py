@@ -26,22 +26,25 @@ from .metrics import (
     load_feature_extractor,
     mean_angle_change,
 )
+from .sampling import SamplingConfig
 
 __all__ = ["evaluate", "make_scorer", "results_table", "write_between_markers", "sample_split"]
 
 
-def sample_split(model, ds: SyntheticCoSpeech, audio=None, unconditional: bool = False, seed: int = 0,
-                 batch_size: int = 256, **sample_kw) -> torch.Tensor:
-    """Generate one clip per window of ``ds`` (model space), seeded by its first 4 true poses."""
-    g = torch.Generator().manual_seed(seed)
+def sample_split(model, ds: SyntheticCoSpeech, audio=None, unconditional: bool = False, batch_size: int = 256,
+                 sampling: SamplingConfig | None = None, **overrides) -> torch.Tensor:
+    """Generate one clip per window of ``ds`` (model space), seeded by its first 4 true poses.
+
+    ``audio`` (W, 36267) replaces the windows' own audio (a control). ``sampling`` and its fields
+    as keywords (e.g. ``seed=0``) choose the sampler; one generator runs through all batches.
+    """
+    s = model.resolve_sampling(sampling, **overrides)
+    g = s.generator()
     audio = ds.audio if audio is None else audio
     out = []
     for i in range(0, len(ds), batch_size):
-        sl = slice(i, i + batch_size)
-        out.append(model.sample(ds.poses[sl, : model.cfg.n_pre_poses], audio=audio[sl] if model.cfg.use_audio else None,
-                                words=ds.words[sl] if model.cfg.use_text else None,
-                                speaker=ds.speaker[sl] if model.cfg.use_speaker else None,
-                                unconditional=unconditional, generator=g, **sample_kw))
+        batch = ds.batch(slice(i, i + batch_size)) | {"audio": audio[i:i + batch_size]}
+        out.append(model.sample(batch, sampling=s, unconditional=unconditional, generator=g))
     return torch.cat(out)
 
 
@@ -68,14 +71,17 @@ def make_scorer(test_ds: SyntheticCoSpeech, train_ds: SyntheticCoSpeech, ae, see
 
 
 def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: SyntheticCoSpeech | None = None,
-             ae=None, controls: bool = True, seed: int = 0, **sample_kw) -> dict:
+             ae=None, controls: bool = True, sampling: SamplingConfig | None = None, **overrides) -> dict:
     """Metrics of ground truth, the model and (with ``controls``) the two controls.
 
-    ``sample_kw`` go to :meth:`DiffGesture.sample` (noise, t0, guidance, sampler, steps).
+    ``sampling`` and its fields as keywords choose the sampler (default: the paper's, see
+    :class:`~diffgesture_lite.sampling.SamplingConfig`); its ``seed`` also pairs clips for Diversity.
     """
+    s = model.resolve_sampling(sampling, **overrides)
     sk = model.cfg.skeleton
     test_ds = test_ds or SyntheticCoSpeech("test", sk)
-    score = make_scorer(test_ds, train_ds or SyntheticCoSpeech("train", sk), ae or load_feature_extractor(), seed)
+    score = make_scorer(test_ds, train_ds or SyntheticCoSpeech("train", sk), ae or load_feature_extractor(),
+                        s.seed)
     rows = {"ground truth": score(test_ds.poses)}
     runs = {"DiffGesture (tiny)": {}}
     if controls:
@@ -84,10 +90,11 @@ def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: Syntheti
         runs["control: other window's audio"] = {"audio": torch.roll(test_ds.audio, shift, 0)}
     for name, kw in runs.items():
         t = time.perf_counter()
-        poses = sample_split(model, test_ds, seed=seed, **kw, **sample_kw)
+        poses = sample_split(model, test_ds, sampling=s, **kw)
         rows[name] = score(poses, time.perf_counter() - t)
-    return {"rows": rows, "n_clips": len(test_ds), "sample": {k: str(v) for k, v in sample_kw.items()},
-            "torch": torch.__version__, "threads": torch.get_num_threads()}
+    return {"rows": rows, "n_clips": len(test_ds), "sampling": s.to_dict(),
+            "sampler": s.describe(model.schedule.num_steps), "torch": torch.__version__,
+            "threads": torch.get_num_threads()}
 
 
 def results_table(result: dict) -> str:

@@ -8,12 +8,14 @@ cross-faded linearly from the previous window into the new one.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from .data import AUDIO_LEN, FPS, SR
+from .clip import AUDIO_LEN, FPS, N_POSES, SR
+from .sampling import SamplingConfig
 
 __all__ = ["load_audio", "check_audio", "generate_long", "LONG_STRIDE"]
 
@@ -44,28 +46,35 @@ def load_audio(path: str | Path) -> np.ndarray:
     if not path.is_file():
         raise FileNotFoundError(f"no audio file at {path}")
     try:
-        y, _ = librosa.load(str(path), sr=SR, mono=True)
+        with warnings.catch_warnings():
+            # librosa warns (PySoundFile failed, audioread deprecated) before it gives up on a file
+            # it cannot read; the error below says all the user needs
+            warnings.simplefilter("ignore")
+            y, _ = librosa.load(str(path), sr=SR, mono=True)
     except Exception as e:  # soundfile / audioread raise many types for non-audio files
         raise ValueError(f"cannot read {path} as audio ({type(e).__name__}: {e})") from e
     return check_audio(y, f"audio in {path}")
 
 
 def _n_windows(n_frames: int) -> int:
-    return 1 + max(0, int(np.ceil((n_frames - 34) / LONG_STRIDE)))
+    return 1 + max(0, int(np.ceil((n_frames - N_POSES) / LONG_STRIDE)))
 
 
 @torch.no_grad()
 def generate_long(model, audio, seed_pose: torch.Tensor | None = None, words: torch.Tensor | None = None,
-                  speaker: int | None = None, generator: torch.Generator | None = None, **sample_kw) -> torch.Tensor:
+                  speaker: int | None = None, generator: torch.Generator | None = None,
+                  sampling: SamplingConfig | None = None, **overrides) -> torch.Tensor:
     """Gestures (T, pose_dim) in model space (mean-subtracted) for a 16 kHz waveform of any length.
 
     T = floor(seconds * 15) (at least one 34-frame window). ``seed_pose`` (pose_dim,) or
     (4, pose_dim) seeds the first window; ``words`` (T,) and ``speaker`` are needed only by models
-    that use text or speaker context. ``sample_kw`` go to :meth:`DiffGesture.sample` (noise, t0,
-    guidance, sampler, steps, ...).
+    that use text or speaker context. ``sampling`` (a :class:`SamplingConfig`) and its fields as
+    keywords choose the sampler, as for :meth:`DiffGesture.sample`; one generator (``generator``,
+    else one seeded with ``sampling.seed``) runs through all windows.
     """
     cfg = model.cfg
     n_pre, N, C = cfg.n_pre_poses, cfg.n_poses, cfg.pose_dim
+    s = SamplingConfig.build(sampling, **overrides)
     if cfg.use_audio:
         a = check_audio(audio)
     else:
@@ -83,27 +92,26 @@ def generate_long(model, audio, seed_pose: torch.Tensor | None = None, words: to
             seed = seed.expand(n_pre, C)
         if seed.shape != (n_pre, C):
             raise ValueError(f"seed_pose must have shape ({C},) or ({n_pre}, {C}), got {tuple(seed.shape)}")
-    if cfg.use_text:
-        if words is None or words.shape[0] < T:
-            raise ValueError(f"this model uses text: words must be (T >= {T},)")
-        words = torch.nn.functional.pad(torch.as_tensor(words), (0, total - T))
-    if cfg.use_speaker and speaker is None:
-        raise ValueError("this model uses speaker context: give speaker")
+    if words is not None:
+        words = torch.as_tensor(words)
+        if words.ndim != 1 or words.shape[0] < T:
+            raise ValueError(f"words must be one token per frame, (T >= {T},), got {tuple(words.shape)}")
+        words = torch.nn.functional.pad(words, (0, total - T))
+    spk = None if speaker is None else torch.tensor([int(speaker)], device=device)
+    g = generator if generator is not None else s.generator(device)
     out = torch.zeros(total, C)
     fade = torch.linspace(0, 1, n_pre + 2)[1:-1, None]  # (4, 1): weights of the new window
     seed = seed.to(device)
     for w in range(n_win):
-        s = w * LONG_STRIDE
-        a0 = int(round(s * SR / FPS))
-        clip = torch.from_numpy(a[a0:a0 + AUDIO_LEN])[None].to(device)
-        x = model.sample(seed[None], audio=clip if cfg.use_audio else None,
-                         words=words[None, s:s + N].to(device) if cfg.use_text else None,
-                         speaker=torch.tensor([speaker], device=device) if cfg.use_speaker else None,
-                         generator=generator, **sample_kw)[0].cpu()  # (N, C)
+        f0 = w * LONG_STRIDE                             # the window's first frame
+        a0 = int(round(f0 * SR / FPS))
+        batch = {"poses": seed[None], "audio": torch.from_numpy(a[a0:a0 + AUDIO_LEN])[None].to(device),
+                 "words": None if words is None else words[None, f0:f0 + N].to(device), "speaker": spk}
+        x = model.sample(batch, sampling=s, generator=g)[0].cpu()  # (N, C)
         if w == 0:
             out[:N] = x
         else:
-            out[s:s + n_pre] = (1 - fade) * out[s:s + n_pre] + fade * x[:n_pre]  # cross-fade the overlap
-            out[s + n_pre:s + N] = x[n_pre:]
+            out[f0:f0 + n_pre] = (1 - fade) * out[f0:f0 + n_pre] + fade * x[:n_pre]  # cross-fade the overlap
+            out[f0 + n_pre:f0 + N] = x[n_pre:]
         seed = x[-n_pre:].to(device)  # the last 4 generated frames seed the next window
     return out[:T]

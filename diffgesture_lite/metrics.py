@@ -24,14 +24,14 @@ import torch
 from scipy import linalg
 from torch import nn
 
-from .data import FPS, N_POSES, SR
+from .clip import FPS, N_POSES, SR
+from .resources import DEFAULT_AE_PATH
 from .skeleton import Skeleton, dirs_to_joints, get_skeleton
 
 __all__ = ["PoseAutoEncoder", "train_pose_autoencoder", "save_feature_extractor", "load_feature_extractor",
            "DEFAULT_AE_PATH", "frechet_distance", "fgd", "angle_change", "mean_angle_change",
            "train_mean_change", "motion_beats", "audio_beats", "beat_consistency", "diversity", "jitter"]
 
-DEFAULT_AE_PATH = Path(__file__).resolve().parents[1] / "assets" / "pose_ae"
 BC_SIGMA = 0.1
 
 
@@ -124,7 +124,7 @@ def save_feature_extractor(ae: PoseAutoEncoder, path: str | Path, info: dict | N
 
 
 def load_feature_extractor(path: str | Path | None = None) -> PoseAutoEncoder:
-    """The FGD auto-encoder shipped in ``assets/pose_ae.*`` (or at ``path``)."""
+    """The FGD auto-encoder shipped as package data ``assets/pose_ae.*`` (or at ``path``)."""
     from safetensors.torch import load_file
 
     path = Path(path) if path is not None else DEFAULT_AE_PATH

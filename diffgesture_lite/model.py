@@ -5,9 +5,13 @@ The first ``n_pre_poses`` frames carry the known seed poses with indicator 1; th
 zero. In training, a learned null embedding (1 x ctx_dim) replaces the whole context of a clip
 with probability ``null_cond_prob`` (0.1). Sampling runs conditional and unconditional in one
 batched forward and mixes them: ``eps = eps_uncond + s (eps_cond - eps_uncond)`` (s = 1.15).
+How to sample (sampler, stabilizer strategy, guidance, ...) is a
+:class:`~diffgesture_lite.sampling.SamplingConfig`.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
 
 import torch
 import torch.nn.functional as F
@@ -18,15 +22,13 @@ from .context import SpeakerEncoder, TextEncoder
 from .denoiser import build_denoiser
 from .diffusion import VarianceSchedule, ddim_sample, ddpm_sample, q_sample
 from .encoder import WavEncoder
-from .stabilizer import NoiseStrategy, make_strategy
+from .sampling import SAMPLERS, SamplingConfig, check_guidance
 
-__all__ = ["DiffGesture", "SAMPLERS"]
-
-SAMPLERS = ("ddpm", "ddim")
+__all__ = ["DiffGesture", "SAMPLERS"]  # SAMPLERS: re-exported from .sampling
 
 
 class DiffGesture(nn.Module):
-    """The whole model of the paper. ``loss(batch)`` for training, ``sample(...)`` for inference."""
+    """The whole model of the paper. ``loss(batch)`` for training, ``sample(batch)`` for inference."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
@@ -110,8 +112,7 @@ class DiffGesture(nn.Module):
 
     def guided_eps_fn(self, context: torch.Tensor, guidance: float):
         """eps(x, t) with classifier-free guidance, conditional and unconditional in one batch."""
-        if guidance < 0:
-            raise ValueError(f"guidance scale must be >= 0, got {guidance}")
+        guidance = check_guidance(guidance)
         B = context.shape[0]
         null = self.null(B).to(context.dtype)
         both = torch.cat([context, null], 0)  # (2B, N, ctx_dim), built once
@@ -128,39 +129,63 @@ class DiffGesture(nn.Module):
 
         return eps_fn
 
+    def batch_context(self, batch: Mapping) -> torch.Tensor:
+        """Per-frame context (B, N, ctx_dim) of a batch dict, the kind :meth:`loss` takes.
+
+        ``poses`` (B, n_pre..N, C): its first ``n_pre_poses`` frames are the seed poses; ``audio``
+        (B, 36267), ``words`` (B, N) and ``speaker`` (B,) as the config needs them (the
+        modalities the config does not use are ignored, so a call site can pass them all).
+        """
+        if not isinstance(batch, Mapping) or "poses" not in batch:
+            raise ValueError("a batch is a dict with 'poses' (B, n_pre..N, C) and the context "
+                             f"modalities ('audio', 'words', 'speaker'), got {type(batch).__name__}")
+        seed_poses = batch["poses"][:, : self.cfg.n_pre_poses]
+        return self.context(seed_poses, batch.get("audio"), batch.get("words"), batch.get("speaker"))
+
+    def resolve_sampling(self, sampling: SamplingConfig | None = None, **overrides) -> SamplingConfig:
+        """``sampling`` with ``overrides``, validated for this model (t0 and DDIM steps within its
+        T, ``None`` guidance = the config's scale); see :class:`~diffgesture_lite.sampling.SamplingConfig`."""
+        return SamplingConfig.build(sampling, **overrides).resolve(self.schedule.num_steps, self.cfg.guidance)
+
     @torch.no_grad()
-    def sample(self, seed_poses: torch.Tensor, audio=None, words=None, speaker=None,
-               noise: str | NoiseStrategy = "smooth", t0: int | None = None, schedule: str = "quadratic",
-               guidance: float | None = None, sampler: str = "ddpm", steps: int = 50, eta: float = 0.0,
-               generator: torch.Generator | None = None, x_T: torch.Tensor | None = None,
-               unconditional: bool = False, return_trajectory: bool = False):
+    def sample(self, batch: Mapping | torch.Tensor, audio=None, words=None, speaker=None, *,
+               sampling: SamplingConfig | None = None, generator: torch.Generator | None = None,
+               x_T: torch.Tensor | None = None, unconditional: bool = False, return_trajectory: bool = False,
+               **overrides):
         """Generate (B, N, C) mean-subtracted direction vectors.
 
-        seed_poses (B, n_pre, C); audio (B, 36267) / words (B, N) / speaker (B,) as the config
-        needs. ``noise`` is a strategy or its name (with ``t0``, default the authors' 25 or T if
-        smaller, and ``schedule``), ``guidance``
-        the CFG scale (default: the config's 1.15), ``sampler`` ``"ddpm"`` (all T steps) or
-        ``"ddim"`` (``steps`` steps, ``eta``). ``unconditional`` samples from the null context
-        alone (a control). The model runs in eval mode during sampling.
+        ``batch``: a dict as :meth:`loss` takes it (``poses`` whose first ``n_pre_poses`` frames
+        seed the clip, ``audio`` / ``words`` / ``speaker`` as the config needs), or the seed poses
+        (B, n_pre, C) themselves with ``audio`` (B, 36267), ``words`` (B, N), ``speaker`` (B,).
+
+        How to sample is a :class:`~diffgesture_lite.sampling.SamplingConfig` (``sampling``, whose
+        fields may also be given as keywords: ``strategy``, ``ramp``, ``t0``, ``guidance``,
+        ``sampler``, ``ddim_steps``, ``eta``, ``seed``). The defaults are the paper's sampler, the
+        same for this method, the command line and the explorer: DDPM over all T steps, smooth
+        sampling (the authors' quadratic ramp, t0 = min(25, T)), the config's guidance (1.15).
+        ``generator`` overrides ``seed``. ``unconditional`` samples from the null context alone
+        (a control). The model runs in eval mode during sampling. With ``return_trajectory``
+        returns ``(x_0, trajectory)`` as :func:`~diffgesture_lite.diffusion.ddpm_sample` does.
         """
-        if sampler not in SAMPLERS:
-            raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
-        guidance = self.cfg.guidance if guidance is None else float(guidance)
-        if guidance < 0:
-            raise ValueError(f"guidance scale must be >= 0, got {guidance}")
+        if isinstance(batch, torch.Tensor):
+            batch = {"poses": batch, "audio": audio, "words": words, "speaker": speaker}
+        elif audio is not None or words is not None or speaker is not None:
+            raise ValueError("give the context either in the batch dict or as audio=/words=/speaker= "
+                             "next to seed poses, not both")
+        s = self.resolve_sampling(sampling, **overrides)
         T = self.schedule.num_steps
-        strategy = make_strategy(noise, t0=min(25, T) if t0 is None else t0, schedule=schedule, num_steps=T)
         was_training = self.training
         self.eval()
         try:
-            ctx = self.context(seed_poses, audio, words, speaker)
-            eps_fn = self.guided_eps_fn(ctx, 0.0 if unconditional else guidance)
-            shape = (seed_poses.shape[0], self.cfg.n_poses, self.cfg.pose_dim)
-            kw = dict(noise=strategy, generator=generator, device=seed_poses.device, x_T=x_T,
-                      return_trajectory=return_trajectory)
-            if sampler == "ddpm":
+            ctx = self.batch_context(batch)
+            eps_fn = self.guided_eps_fn(ctx, 0.0 if unconditional else s.guidance)
+            shape = (ctx.shape[0], self.cfg.n_poses, self.cfg.pose_dim)
+            device = ctx.device
+            kw = dict(strategy=s.make_strategy(T), generator=generator if generator is not None else
+                      s.generator(device), device=device, x_T=x_T, return_trajectory=return_trajectory)
+            if s.sampler == "ddpm":
                 return ddpm_sample(eps_fn, self.schedule, shape, **kw)
-            return ddim_sample(eps_fn, self.schedule, shape, steps=steps, eta=eta, **kw)
+            return ddim_sample(eps_fn, self.schedule, shape, steps=s.ddim_steps, eta=s.eta, **kw)
         finally:
             self.train(was_training)
 

@@ -14,11 +14,16 @@ t = 0):
 * ``naive``:         sigma_a1 = 0                       (independent frames)
 * ``constant``:      sigma_a1 = 1 at every t            (the failed first attempt: one z0 for all frames)
 * ``thresholding``:  sigma_a1 = 1 for t <= t0, else 0   (Section A.1)
-* ``smooth``:        a ramp from 1 (t -> 0) to 0 (t >= t0); the authors' schedule is
-                     sigma_a1(t) = (t - t0)^2 / t0^2, and a step schedule is thresholding.
+* ``smooth``:        a ramp from 1 (t -> 0) to 0 (t >= t0); the authors' ramp is
+                     sigma_a1(t) = (t - t0)^2 / t0^2, and a step ramp is thresholding.
 
-Where sigma_a1 is exactly 0 or 1 only the one needed draw is made, so a step schedule gives the
+Where sigma_a1 is exactly 0 or 1 only the one needed draw is made, so a step ramp gives the
 same numbers as thresholding for the same generator.
+
+Words: a *strategy* is one of the rules above (a :class:`NoiseStrategy`, or its name in
+:data:`STRATEGIES`); a *ramp* is the function sigma_a1(t) of smooth sampling (a name in
+:data:`RAMPS` or a callable ``f(t, t0)``). "Schedule" is kept for the DDPM variance schedule of
+:mod:`diffgesture_lite.diffusion`, and "noise" for the training target eps.
 """
 
 from __future__ import annotations
@@ -29,11 +34,14 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-__all__ = ["NoiseStrategy", "Naive", "Constant", "Thresholding", "Smooth", "SCHEDULES", "make_strategy",
-           "STRATEGIES", "property1_check"]
+__all__ = ["NoiseStrategy", "Naive", "Constant", "Thresholding", "Smooth", "RAMPS", "make_strategy",
+           "STRATEGIES", "AUTHORS_T0", "AUTHORS_RAMP", "check_t0", "check_ramp", "property1_check"]
+
+AUTHORS_T0 = 25             # the authors' threshold step t0 (Section A.1)
+AUTHORS_RAMP = "quadratic"  # the authors' smooth-sampling ramp
 
 
-def _quadratic(t, t0):   # the authors' schedule
+def _quadratic(t, t0):   # the authors' ramp
     return ((t0 - t) / t0) ** 2 if t < t0 else 0.0
 
 
@@ -49,7 +57,7 @@ def _step(t, t0):
     return 1.0 if t <= t0 else 0.0
 
 
-SCHEDULES: dict[str, Callable[[float, float], float]] = {
+RAMPS: dict[str, Callable[[float, float], float]] = {
     "quadratic": _quadratic, "linear": _linear, "cosine": _cosine, "step": _step}
 
 
@@ -134,9 +142,12 @@ class Constant(NoiseStrategy):
         return 1.0
 
 
-def _check_t0(t0, num_steps):
-    if not isinstance(t0, (int, np.integer)) or not 0 <= t0 <= num_steps:
-        raise ValueError(f"t0 must be an integer in 0..{num_steps}, got {t0!r}")
+def check_t0(t0, num_steps: int | None = None) -> int:
+    """t0 as an int, or a ValueError: an integer in 0..num_steps (the model's T), or >= 0 if None."""
+    if isinstance(t0, (bool, np.bool_)) or not isinstance(t0, (int, np.integer)) or t0 < 0 \
+            or (num_steps is not None and t0 > num_steps):
+        bound = f"0..{num_steps} (the model's diffusion steps T)" if num_steps is not None else ">= 0"
+        raise ValueError(f"t0 must be an integer in {bound}, got {t0!r}")
     return int(t0)
 
 
@@ -145,8 +156,8 @@ class Thresholding(NoiseStrategy):
 
     name = "thresholding"
 
-    def __init__(self, t0: int = 25, num_steps: int = 500):
-        self.t0 = _check_t0(t0, num_steps)
+    def __init__(self, t0: int = AUTHORS_T0, num_steps: int = 500):
+        self.t0 = check_t0(t0, num_steps)
         super().__init__(num_steps)
 
     def _sigma_a1(self, t):
@@ -159,52 +170,59 @@ class Thresholding(NoiseStrategy):
 class Smooth(NoiseStrategy):
     """Smooth Sampling (Section A.1): sigma_a1(t) ramps from 1 near t = 0 down to 0 at t0.
 
-    ``schedule`` is a name from :data:`SCHEDULES` (``"quadratic"`` is the authors') or a callable
+    ``ramp`` is a name from :data:`RAMPS` (``"quadratic"`` is the authors') or a callable
     ``f(t, t0) -> sigma_a1``, which must be within [0, 1] and non-increasing in t.
     """
 
     name = "smooth"
 
-    def __init__(self, schedule: str | Callable = "quadratic", t0: int = 25, num_steps: int = 500):
-        self.t0 = _check_t0(t0, num_steps)
-        if isinstance(schedule, str):
-            if schedule not in SCHEDULES:
-                raise ValueError(f"unknown schedule {schedule!r}; expected one of {sorted(SCHEDULES)} or a callable")
-            self.schedule_name, self.schedule = schedule, SCHEDULES[schedule]
-        elif callable(schedule):
-            self.schedule_name, self.schedule = getattr(schedule, "__name__", "custom"), schedule
-        else:
-            raise ValueError(f"schedule must be a name or a callable f(t, t0), got {schedule!r}")
-        if self.t0 == 0 and self.schedule is not _step:
-            raise ValueError("smooth ramps need t0 >= 1")
+    def __init__(self, ramp: str | Callable = AUTHORS_RAMP, t0: int = AUTHORS_T0, num_steps: int = 500):
+        self.t0 = check_t0(t0, num_steps)
+        self.ramp_name, self.ramp = check_ramp(ramp)
+        if self.t0 == 0 and self.ramp is not _step:
+            raise ValueError(f"smooth sampling with the {self.ramp_name} ramp needs t0 >= 1, got 0")
         super().__init__(num_steps)
 
     def _sigma_a1(self, t):
-        return self.schedule(t, self.t0)
+        return self.ramp(t, self.t0)
 
     def __repr__(self):
-        return f"Smooth(schedule={self.schedule_name!r}, t0={self.t0}, num_steps={self.num_steps})"
+        return f"Smooth(ramp={self.ramp_name!r}, t0={self.t0}, num_steps={self.num_steps})"
+
+
+def check_ramp(ramp) -> tuple[str, Callable]:
+    """(name, function) of a ramp given by name or as a callable, or a ValueError."""
+    if isinstance(ramp, str):
+        if ramp not in RAMPS:
+            raise ValueError(f"unknown smooth-sampling ramp {ramp!r}; expected one of {sorted(RAMPS)} or a callable")
+        return ramp, RAMPS[ramp]
+    if callable(ramp):
+        return getattr(ramp, "__name__", "custom"), ramp
+    raise ValueError(f"ramp must be a name in {sorted(RAMPS)} or a callable f(t, t0), got {ramp!r}")
 
 
 STRATEGIES = ("naive", "constant", "thresholding", "smooth")
 
 
-def make_strategy(name: str | NoiseStrategy, t0: int = 25, schedule: str | Callable = "quadratic",
+def make_strategy(strategy: str | NoiseStrategy, t0: int = AUTHORS_T0, ramp: str | Callable = AUTHORS_RAMP,
                   num_steps: int = 500) -> NoiseStrategy:
-    """A strategy by name: ``naive``, ``constant``, ``thresholding`` (t0) or ``smooth`` (schedule, t0)."""
-    if isinstance(name, NoiseStrategy):
-        if name.num_steps != num_steps:
-            raise ValueError(f"strategy was built for {name.num_steps} steps, the schedule has {num_steps}")
-        return name
-    if name == "naive":
+    """A strategy by name: ``naive``, ``constant``, ``thresholding`` (t0) or ``smooth`` (ramp, t0).
+
+    An instance is returned as it is, once checked against ``num_steps``.
+    """
+    if isinstance(strategy, NoiseStrategy):
+        if strategy.num_steps != num_steps:
+            raise ValueError(f"strategy was built for {strategy.num_steps} steps, the variance schedule has {num_steps}")
+        return strategy
+    if strategy == "naive":
         return Naive(num_steps)
-    if name == "constant":
+    if strategy == "constant":
         return Constant(num_steps)
-    if name == "thresholding":
+    if strategy == "thresholding":
         return Thresholding(t0, num_steps)
-    if name == "smooth":
-        return Smooth(schedule, t0, num_steps)
-    raise ValueError(f"unknown noise strategy {name!r}; expected one of {STRATEGIES}")
+    if strategy == "smooth":
+        return Smooth(ramp, t0, num_steps)
+    raise ValueError(f"unknown noise strategy {strategy!r}; expected one of {STRATEGIES}")
 
 
 # ----------------------------------------------------------------------------------------------

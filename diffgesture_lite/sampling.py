@@ -1,0 +1,219 @@
+"""Sampling settings: one frozen, validated :class:`SamplingConfig` (supplementary Section A.1).
+
+Everything that chooses *how* a trained DiffGesture draws a clip, named, defaulted and checked
+here once; :meth:`DiffGesture.sample`, the command line, the explorer, the evaluation and the
+benchmarks all take a SamplingConfig (or its fields as keywords, validated through it):
+
+=============  ==========================================================================
+``strategy``   the Diffusion Gesture Stabilizer's noise z(t): a name in ``STRATEGIES`` or a
+               :class:`~diffgesture_lite.stabilizer.NoiseStrategy` (default ``"smooth"``)
+``ramp``       smooth sampling's sigma_a1(t): a name in ``RAMPS`` or ``f(t, t0)`` (the
+               authors' ``"quadratic"``)
+``t0``         the stabilizer's threshold step; ``None`` = the authors' 25, or T if the
+               model has fewer diffusion steps
+``guidance``   the classifier-free guidance scale s (Section B); ``None`` = the model's
+               own ``ModelConfig.guidance`` (the paper's 1.15 in every preset)
+``sampler``    ``"ddpm"`` (the paper's: all T steps) or ``"ddim"`` (beyond the paper)
+``ddim_steps`` DDIM's number of steps (DDPM always runs all T)
+``eta``        DDIM's stochasticity: 0 is deterministic (and ignores the strategy), 1 draws
+               fresh noise z(t) through the strategy at every step
+``seed``       seeds the sampler's ``torch.Generator`` when no generator is given
+=============  ==========================================================================
+
+The defaults are the paper's sampler, the one the shipped model is evaluated with: DDPM over
+all T = 500 steps, smooth sampling with the authors' quadratic ramp and t0 = 25, guidance 1.15,
+eta 0 (unused by DDPM). DDIM with eta 1 is the fast choice (``benchmarks/stabilizer_effect``:
+9x faster, FGD within 11 %); deterministic DDIM (eta 0) amplifies the tiny model's errors.
+
+A config is validated without a model at construction (names, types, finite non-negative
+numbers: NaN and infinities are rejected) and against a model by :meth:`SamplingConfig.resolve`
+(t0 and DDIM steps within 0..T, ``None`` filled in).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields, replace
+
+import torch
+
+from .stabilizer import (
+    AUTHORS_RAMP,
+    AUTHORS_T0,
+    RAMPS,
+    STRATEGIES,
+    NoiseStrategy,
+    check_ramp,
+    check_t0,
+    make_strategy,
+)
+
+__all__ = ["SamplingConfig", "SAMPLERS", "STRATEGIES", "RAMPS", "check_guidance", "check_eta",
+           "check_ddim_steps", "check_seed"]
+
+SAMPLERS = ("ddpm", "ddim")
+
+# old keyword -> its name now, so that a renamed keyword gets a helpful error
+RENAMED = {"noise": "strategy", "schedule": "ramp", "steps": "ddim_steps"}
+
+
+# ----------------------------------------------------------------------------------------------
+# validators: each setting is checked by exactly one function
+# ----------------------------------------------------------------------------------------------
+
+
+def _real(x) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+
+
+def _integer(x) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
+
+
+def check_guidance(guidance) -> float:
+    """The classifier-free guidance scale as a float: a finite number >= 0, or a ValueError."""
+    if not _real(guidance) or not math.isfinite(guidance) or guidance < 0:
+        raise ValueError(f"guidance scale must be a finite number >= 0, got {guidance!r}")
+    return float(guidance)
+
+
+def check_eta(eta) -> float:
+    """DDIM's eta as a float: a finite number >= 0, or a ValueError."""
+    if not _real(eta) or not math.isfinite(eta) or eta < 0:
+        raise ValueError(f"DDIM eta must be a finite number >= 0, got {eta!r}")
+    return float(eta)
+
+
+def check_ddim_steps(steps, num_steps: int | None = None) -> int:
+    """DDIM's step count as an int: in 1..num_steps (the model's T), or >= 1 if None."""
+    if not _integer(steps) or steps < 1 or (num_steps is not None and steps > num_steps):
+        bound = f"1..{num_steps} (the model's diffusion steps T)" if num_steps is not None else ">= 1"
+        raise ValueError(f"DDIM steps must be an integer in {bound}, got {steps!r}")
+    return int(steps)
+
+
+def check_seed(seed) -> int:
+    """A sampling seed as an int: an integer >= 0, or a ValueError."""
+    if not _integer(seed) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
+# ----------------------------------------------------------------------------------------------
+# the config
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    """How to sample a clip; see the module docstring for every field and the defaults."""
+
+    strategy: str | NoiseStrategy = "smooth"
+    ramp: str | Callable = AUTHORS_RAMP
+    t0: int | None = None
+    guidance: float | None = None
+    sampler: str = "ddpm"
+    ddim_steps: int = 50
+    eta: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self):
+        s = self.strategy
+        if not isinstance(s, NoiseStrategy) and (not isinstance(s, str) or s not in STRATEGIES):
+            raise ValueError(f"unknown noise strategy {s!r}; expected one of {STRATEGIES} or a NoiseStrategy")
+        check_ramp(self.ramp)
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"unknown sampler {self.sampler!r}; expected one of {SAMPLERS}")
+        norm = {"ddim_steps": check_ddim_steps(self.ddim_steps), "eta": check_eta(self.eta),
+                "seed": check_seed(self.seed)}
+        if self.t0 is not None:
+            norm["t0"] = check_t0(self.t0)
+        if self.guidance is not None:
+            norm["guidance"] = check_guidance(self.guidance)
+        for k, v in norm.items():   # numpy / torch scalars become plain Python numbers
+            object.__setattr__(self, k, v)
+
+    # -------------------------------------------------------------------------- building
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+    def replace(self, **changes) -> SamplingConfig:
+        """A copy with ``changes`` (SamplingConfig fields), validated; unknown names are an error."""
+        unknown = sorted(set(changes) - set(self.field_names()))
+        if unknown:
+            hints = [f"{k!r} is now {RENAMED[k]!r}" for k in unknown if k in RENAMED]
+            raise ValueError(f"unknown sampling setting(s) {unknown}; expected {list(self.field_names())}"
+                             + (f" ({'; '.join(hints)})" if hints else ""))
+        return replace(self, **changes) if changes else self
+
+    @classmethod
+    def build(cls, sampling: SamplingConfig | None = None, **overrides) -> SamplingConfig:
+        """``sampling`` (default: the defaults) with keyword ``overrides``, validated."""
+        if sampling is not None and not isinstance(sampling, SamplingConfig):
+            raise ValueError(f"sampling must be a SamplingConfig, got {type(sampling).__name__}")
+        return (sampling or cls()).replace(**overrides)
+
+    # -------------------------------------------------------------------------- against a model
+
+    def resolve(self, num_steps: int, guidance: float) -> SamplingConfig:
+        """This config for a model with ``num_steps`` diffusion steps T and trained guidance scale
+        ``guidance``: ``None`` filled in, t0 and DDIM steps checked against T, the strategy built
+        (so that a bad ramp for the t0 shows here)."""
+        t0 = min(AUTHORS_T0, num_steps) if self.t0 is None else check_t0(self.t0, num_steps)
+        out = replace(self, t0=t0, guidance=check_guidance(self.guidance if self.guidance is not None
+                                                           else guidance))
+        if self.sampler == "ddim":
+            check_ddim_steps(self.ddim_steps, num_steps)
+        out.make_strategy(num_steps)
+        return out
+
+    def make_strategy(self, num_steps: int) -> NoiseStrategy:
+        """The noise strategy these settings select, for a schedule of ``num_steps`` steps."""
+        t0 = min(AUTHORS_T0, num_steps) if self.t0 is None else self.t0
+        return make_strategy(self.strategy, t0=t0, ramp=self.ramp, num_steps=num_steps)
+
+    def generator(self, device=None) -> torch.Generator:
+        """A ``torch.Generator`` on ``device`` seeded with :attr:`seed`."""
+        return torch.Generator(device=device if device is not None else "cpu").manual_seed(self.seed)
+
+    def noise_steps(self, num_steps: int) -> list[int]:
+        """The timesteps t at which the sampler draws noise z(t) from the strategy (descending).
+
+        DDPM: t = T..2 (sigma_1 = 0, so z is unused at t = 1). DDIM: its timesteps but the last,
+        and none at all when eta = 0 (deterministic DDIM ignores the strategy).
+        """
+        from .diffusion import ddim_timesteps
+
+        if self.sampler == "ddpm":
+            return list(range(num_steps, 1, -1))
+        if self.eta == 0:
+            return []
+        return ddim_timesteps(num_steps, self.ddim_steps)[:-1]
+
+    # -------------------------------------------------------------------------- reporting
+
+    def to_dict(self) -> dict:
+        """Plain JSON values (a strategy instance or a callable ramp by its repr / name)."""
+        d = asdict(self)
+        if isinstance(self.strategy, NoiseStrategy):
+            d["strategy"] = repr(self.strategy)
+        d["ramp"] = check_ramp(self.ramp)[0]
+        return d
+
+    def describe(self, num_steps: int) -> str:
+        """One line for tables and result files, e.g. ``"ddpm-500, smooth t0=25, guidance 1.15"``
+        (the ramp is named when it is not the authors'). Call it on a resolved config."""
+        sampler = f"ddpm-{num_steps}" if self.sampler == "ddpm" else f"ddim-{self.ddim_steps} (eta {self.eta:g})"
+        s = self.strategy.name if isinstance(self.strategy, NoiseStrategy) else self.strategy
+        ramp = check_ramp(self.ramp)[0]
+        if s == "smooth" and ramp != AUTHORS_RAMP:
+            s = f"smooth ({ramp})"
+        t0 = f" t0={self.t0}" if s.split()[0] in ("smooth", "thresholding") and self.t0 is not None else ""
+        guidance = "" if self.guidance is None else f", guidance {self.guidance:g}"
+        return f"{sampler}, {s}{t0}{guidance}"
+
+
