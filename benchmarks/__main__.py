@@ -24,8 +24,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for every benchmark, overriding their own choice (default: torch's "
                         "default; data uses 1 and paper_scale 2 as specified)")
-    p.add_argument("--model", default=None, help="checkpoint folder (default: assets/tiny_model)")
-    p.add_argument("--ae", default=None, help="FGD auto-encoder path stem (default: assets/pose_ae)")
+    p.add_argument("--model", default=None, help="checkpoint folder (default: the package's shipped tiny model)")
+    p.add_argument("--ae", default=None, help="FGD auto-encoder path stem (default: the package's pose_ae)")
     p.add_argument("--no-readme", action="store_true", help="do not regenerate the README table")
     p.add_argument("--list", action="store_true", help="list the benchmarks and exit")
     args = p.parse_args(argv)
@@ -44,7 +44,8 @@ def main(argv=None) -> int:
             print(f"{k:18s} {v}")
         return 0
     os.environ.setdefault("MPLBACKEND", "Agg")
-    from .common import Options, run_benchmark, update_readme
+    from .report import update_readme
+    from .runner import Options, run_benchmark
 
     opts = Options(quick=args.quick, threads=args.threads, model=args.model, ae=args.ae)
     names = args.names or list(BENCHMARKS)

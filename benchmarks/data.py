@@ -7,18 +7,17 @@ training mean direction, windowing and stacking) with one torch/BLAS thread, and
 
 from __future__ import annotations
 
-import diffgesture_lite.data as dgl_data
-from diffgesture_lite.data import DEFAULT_TALKS, SyntheticCoSpeech, make_talk
+from diffgesture_lite.data import DEFAULT_TALKS, SyntheticCoSpeech, clear_caches, make_talk
 
-from .common import Options, num_threads, row, stats, time_once
+from .report import row
+from .runner import Options
+from .timing import num_threads, stats, time_once
 
 TARGET_S = 5.0
 
 
 def _fresh_build(n_talks: int | None) -> SyntheticCoSpeech:
-    cache = getattr(dgl_data, "_train_mean", None)
-    if hasattr(cache, "cache_clear"):
-        cache.cache_clear()
+    clear_caches()                            # the training mean is part of a cold build
     return SyntheticCoSpeech("train", n_talks=n_talks)
 
 

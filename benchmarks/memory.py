@@ -25,7 +25,8 @@ import resource
 import subprocess
 import sys
 
-from .common import ROOT, Options, row
+from .report import row
+from .runner import ROOT, Options
 
 JOBS = ("baseline", "train", "sample")
 
@@ -61,7 +62,7 @@ def _child(argv) -> None:
     elif a.job == "sample":
         from diffgesture_lite import SyntheticCoSpeech
 
-        from .common import tiny_model
+        from .shipped import tiny_model
 
         model, which = tiny_model(Options(model=a.model))
         ds = SyntheticCoSpeech("test", n_talks=2)

@@ -14,12 +14,15 @@ import math
 
 import torch
 
+from diffgesture_lite.clip import N_POSES
 from diffgesture_lite.stabilizer import Smooth
 
-from .common import Options, row, stats, time_interleaved
+from .report import row
+from .runner import Options
+from .timing import stats, time_interleaved
 
 RATIO_TARGET = 10.0
-SHAPES = ((1, 34, 27), (32, 34, 27))
+SHAPES = ((1, N_POSES, 27), (32, N_POSES, 27))  # TED Gesture clips at batch 1 and 32
 T_STEP, T0 = 10, 25
 
 

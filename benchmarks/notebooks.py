@@ -18,21 +18,10 @@ import subprocess
 import sys
 import time
 
-from .common import ROOT, Options, row
+from .report import COURSE, row
+from .runner import ROOT, Options
 
 NOTEBOOK_BUDGET_S = 90.0
-# what each notebook builds: the README's course table (with the measured run times) comes from here
-COURSE = {
-    "00_overview.ipynb": "the course map and the paper on one page",
-    "01_data_and_skeleton.ipynb": "TED skeletons, direction vectors, the synthetic co-speech talks",
-    "02_audio_encoder.ipynb": "the Table 1 waveform encoder, block by block",
-    "03_transformer.ipynb": "the per-frame input, the Diffusion Audio-Gesture Transformer, parameter counts",
-    "04_ddpm.ipynb": "the forward process, the training objective, a tiny training run, reverse sampling",
-    "05_stabilizer.ipynb": "naive / constant / thresholding / smooth noise, Property 1, jitter vs diversity",
-    "06_training_and_evaluation.ipynb": "training, checkpoints, FGD / BC / Diversity, the shipped model, long sequences",
-    "07_sampling_explorer.ipynb": "a widget to explore strategy, t0, guidance, sampler, seed and audio",
-    "08_ablations.ipynb": "Tables 2 and 3 of the supplementary at tiny scale",
-}
 SUITE_BUDGET_S = 8 * 60.0
 CORES = 2
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
@@ -71,6 +60,9 @@ def _pytest(*args: str, timeout: float) -> dict:
 
 def run(opts: Options) -> dict:
     notebooks = sorted((ROOT / "notebooks").glob("*.ipynb"))
+    missing = sorted(set(COURSE) - {nb.name for nb in notebooks})
+    if missing:
+        raise RuntimeError(f"notebooks listed in benchmarks.report.COURSE but not found: {missing}")
     if opts.quick:
         notebooks = notebooks[:1]
     per = {nb.name: _pytest(f"notebooks/{nb.name}", timeout=600) for nb in notebooks}
@@ -97,14 +89,3 @@ def run(opts: Options) -> dict:
         "measurements": {"per_notebook": per, "notebooks_total_seconds": total, "suite": suite},
         "rows": rows,
     }
-
-
-def course_table(result: dict) -> str:
-    """The README's notebook table, with each notebook's measured nbmake wall time."""
-    per = result["measurements"]["per_notebook"]
-    lines = ["| notebook | what it builds | run time (nbmake) |", "|---|---|---|"]
-    for name, what in COURSE.items():
-        r = per.get(name)
-        t = "—" if r is None else f"{r['seconds']:.0f} s" + ("" if r["passed"] else " (FAILED)")
-        lines.append(f"| `{name}` | {what} | {t} |")
-    return "\n".join(lines)

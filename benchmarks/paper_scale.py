@@ -14,8 +14,12 @@ from __future__ import annotations
 import torch
 
 from diffgesture_lite import DiffGesture, preset
+from diffgesture_lite.clip import AUDIO_LEN
 
-from .common import Options, count_flops, matmul_gflops, num_threads, row, stats, time_repeats
+from .flops import count_flops, matmul_gflops
+from .report import row
+from .runner import Options
+from .timing import num_threads, stats, time_repeats
 
 THREADS = 2
 STEPS = 500
@@ -31,7 +35,7 @@ def run(opts: Options) -> dict:
     cfg = model.cfg
     g = torch.Generator().manual_seed(0)
     seed = torch.randn(1, cfg.n_pre_poses, cfg.pose_dim, generator=g) * 0.1      # (1, 4, C)
-    audio = torch.randn(1, 36267, generator=g) * 0.1                            # (1, 36267)
+    audio = torch.randn(1, AUDIO_LEN, generator=g) * 0.1                        # (1, 36267)
     with num_threads(threads):
         with torch.no_grad():
             ctx = model.context(seed, audio)
@@ -39,7 +43,7 @@ def run(opts: Options) -> dict:
             x2 = torch.randn(2, cfg.n_poses, cfg.pose_dim, generator=g)
             beta2 = model.schedule.betas[torch.full((2,), steps // 2)]
             flops_step = count_flops(lambda: model.denoiser(x2, beta2, both))
-            model.sample(seed, audio, sampler="ddim", steps=3, generator=g)       # warm-up
+            model.sample(seed, audio, sampler="ddim", ddim_steps=3, generator=g)  # warm-up
         times = time_repeats(lambda: model.sample(seed, audio, generator=g), repeats, warmup=0)
         ceiling = matmul_gflops(repeats=opts.pick(20, 5))
     s = stats(times)

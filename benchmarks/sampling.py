@@ -25,7 +25,10 @@ from torch import nn
 
 from diffgesture_lite import SyntheticCoSpeech
 
-from .common import Options, row, stats, time_interleaved, time_repeats, tiny_model
+from .report import row
+from .runner import Options
+from .shipped import tiny_model
+from .timing import stats, time_interleaved, time_repeats
 
 OVERHEAD_TARGET = 5.0  # percent of a step
 
@@ -57,9 +60,9 @@ def measure_batch(model, ds: SyntheticCoSpeech, B: int, repeats: int, stand_in_r
     seed, audio = ds.poses[:B, : cfg.n_pre_poses], ds.audio[:B]      # (B, 4, C), (B, 36267)
     gen = torch.Generator()
 
-    def sample(sampler: str, steps: int = 50):
+    def sample(sampler: str, ddim_steps: int = 50):
         gen.manual_seed(0)
-        return model.sample(seed, audio, sampler=sampler, steps=steps, generator=gen)
+        return model.sample(seed, audio, sampler=sampler, ddim_steps=ddim_steps, generator=gen)
 
     with torch.no_grad():
         ctx = model.context(seed, audio)
@@ -71,7 +74,7 @@ def measure_batch(model, ds: SyntheticCoSpeech, B: int, repeats: int, stand_in_r
             for _ in range(T):
                 model.denoiser(x2, beta2, both)
 
-        sample("ddim", steps=2)                                      # warm-up
+        sample("ddim", ddim_steps=2)                                 # warm-up
         times = {"ddim50": time_repeats(lambda: sample("ddim", 50), repeats, warmup=0)}
         times.update(time_interleaved({"sample": lambda: sample("ddpm"), "bare": bare,
                                        "context": lambda: model.context(seed, audio)}, repeats, warmup=0))

@@ -4,7 +4,8 @@ With the shipped tiny model, on the synthetic test split (210 clips, all sampled
 seed 0 for every run so every run starts from the same x_T):
 
 * DDPM-500 with guidance 1.15 and naive, thresholding (t0 = 25) and smooth (quadratic,
-  t0 = 25) noise: jitter (mean joint acceleration and jerk), FGD and BC;
+  t0 = 25) noise, i.e. the default :class:`SamplingConfig` with each strategy: jitter (mean
+  joint acceleration and jerk), FGD and BC;
 * DDIM-50 (eta = 0) against DDPM-500 with smooth noise (the default sampler): at least 8x
   faster, FGD within 25 %, BC within 0.05; and DDIM-50 with eta = 1 (noise through the strategy)
   on the same metrics.
@@ -22,20 +23,24 @@ import torch
 
 from diffgesture_lite.data import SyntheticCoSpeech
 from diffgesture_lite.evaluate import make_scorer, sample_split
-from diffgesture_lite.metrics import DEFAULT_AE_PATH, load_feature_extractor
+from diffgesture_lite.metrics import load_feature_extractor
+from diffgesture_lite.resources import DEFAULT_AE_PATH
+from diffgesture_lite.sampling import SamplingConfig
 
-from .common import Options, checkpoint_path, fmt, row, skipped, tiny_model
+from .report import fmt, row, skipped
+from .runner import Options
+from .shipped import checkpoint_path, tiny_model
 
-GUIDANCE = 1.15
 SPEEDUP_TARGET = 8.0
 FGD_TARGET_PCT = 25.0
 BC_TARGET = 0.05
-RUNS = {  # name -> model.sample keywords
-    "naive": dict(noise="naive", sampler="ddpm"),
-    "thresholding": dict(noise="thresholding", t0=25, sampler="ddpm"),
-    "smooth": dict(noise="smooth", t0=25, schedule="quadratic", sampler="ddpm"),
-    "ddim50": dict(noise="smooth", sampler="ddim", steps=50, eta=0.0),
-    "ddim50_eta1": dict(noise="smooth", sampler="ddim", steps=50, eta=1.0),
+DEFAULT = SamplingConfig()  # DDPM-500, smooth (quadratic, t0 = 25), the model's guidance, seed 0
+RUNS = {
+    "naive": DEFAULT.replace(strategy="naive"),
+    "thresholding": DEFAULT.replace(strategy="thresholding"),
+    "smooth": DEFAULT,
+    "ddim50": DEFAULT.replace(sampler="ddim", ddim_steps=50, eta=0.0),
+    "ddim50_eta1": DEFAULT.replace(sampler="ddim", ddim_steps=50, eta=1.0),
 }
 
 
@@ -58,7 +63,7 @@ def run(opts: Options) -> dict:
     res = {"ground truth": score(test.poses)}
     for name, kw in RUNS.items():
         t = time.perf_counter()
-        poses = sample_split(model, test, seed=0, batch_size=len(test), guidance=GUIDANCE, **kw)
+        poses = sample_split(model, test, batch_size=len(test), sampling=kw)
         seconds = time.perf_counter() - t
         res[name] = {**score(poses), "seconds": seconds}
 
@@ -89,7 +94,8 @@ def run(opts: Options) -> dict:
                         target_text=f"<= {BC_TARGET}", note=f"|{d['BC']:.3f} - {smooth['BC']:.3f}|"))
     return {
         "settings": {"model": which, "feature_extractor": str(ae_path), "clips": n, "seed": 0,
-                     "guidance": GUIDANCE, "runs": {k: {a: str(b) for a, b in v.items()} for k, v in RUNS.items()},
+                     "guidance": model.resolve_sampling().guidance,
+                     "runs": {k: model.resolve_sampling(v).to_dict() for k, v in RUNS.items()},
                      "threads": torch.get_num_threads(), "timing": "one run of each (all clips in one batch)"},
         "measurements": {"metrics": res, "ddim_vs_ddpm": compared},
         "rows": rows,

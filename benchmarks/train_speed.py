@@ -20,7 +20,10 @@ import torch.nn.functional as F
 from diffgesture_lite import DiffGesture, SyntheticCoSpeech, preset
 from diffgesture_lite.train import make_optimizer
 
-from .common import Options, count_flops, matmul_gflops, row, stats, time_interleaved
+from .flops import count_flops, matmul_gflops
+from .report import row
+from .runner import Options
+from .timing import stats, time_interleaved
 
 BATCH = 32
 

@@ -44,7 +44,7 @@ def sample_split(model, ds: SyntheticCoSpeech, audio=None, unconditional: bool =
     out = []
     for i in range(0, len(ds), batch_size):
         batch = ds.batch(slice(i, i + batch_size)) | {"audio": audio[i:i + batch_size]}
-        out.append(model.sample(batch, sampling=s, unconditional=unconditional, generator=g))
+        out.append(model.sample(batch=batch, sampling=s, unconditional=unconditional, generator=g))
     return torch.cat(out)
 
 

@@ -91,7 +91,7 @@ def generate_clip(model, audio, seed_poses=None, sampling: SamplingConfig | None
                  "audio": torch.from_numpy(fit_clip(a))[None].to(device),              # (1, 36267)
                  "words": None if words is None else torch.as_tensor(words)[None, : cfg.n_poses].to(device),
                  "speaker": None if speaker is None else torch.as_tensor(speaker).reshape(1).to(device)}
-        poses = model.sample(batch, sampling=s, generator=g)[0].cpu()                 # (N, C)
+        poses = model.sample(batch=batch, sampling=s, generator=g)[0].cpu()                 # (N, C)
     else:
         poses = generate_long(model, a, seed_pose=seed_block, words=words,
                               speaker=None if speaker is None else int(speaker), generator=g,

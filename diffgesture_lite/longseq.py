@@ -107,7 +107,7 @@ def generate_long(model, audio, seed_pose: torch.Tensor | None = None, words: to
         a0 = int(round(f0 * SR / FPS))
         batch = {"poses": seed[None], "audio": torch.from_numpy(a[a0:a0 + AUDIO_LEN])[None].to(device),
                  "words": None if words is None else words[None, f0:f0 + N].to(device), "speaker": spk}
-        x = model.sample(batch, sampling=s, generator=g)[0].cpu()  # (N, C)
+        x = model.sample(batch=batch, sampling=s, generator=g)[0].cpu()  # (N, C)
         if w == 0:
             out[:N] = x
         else:

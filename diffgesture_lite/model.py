@@ -148,15 +148,15 @@ class DiffGesture(nn.Module):
         return SamplingConfig.build(sampling, **overrides).resolve(self.schedule.num_steps, self.cfg.guidance)
 
     @torch.no_grad()
-    def sample(self, batch: Mapping | torch.Tensor, audio=None, words=None, speaker=None, *,
-               sampling: SamplingConfig | None = None, generator: torch.Generator | None = None,
+    def sample(self, seed_poses: torch.Tensor | None = None, audio=None, words=None, speaker=None, *,
+               batch: Mapping | None = None, sampling: SamplingConfig | None = None, generator: torch.Generator | None = None,
                x_T: torch.Tensor | None = None, unconditional: bool = False, return_trajectory: bool = False,
                **overrides):
         """Generate (B, N, C) mean-subtracted direction vectors.
 
-        ``batch``: a dict as :meth:`loss` takes it (``poses`` whose first ``n_pre_poses`` frames
-        seed the clip, ``audio`` / ``words`` / ``speaker`` as the config needs), or the seed poses
-        (B, n_pre, C) themselves with ``audio`` (B, 36267), ``words`` (B, N), ``speaker`` (B,).
+        The context is either ``seed_poses`` (B, n_pre, C) with ``audio`` (B, 36267), ``words``
+        (B, N), ``speaker`` (B,) as the config needs, or ``batch``, a dict as :meth:`loss` takes
+        it (``poses`` whose first ``n_pre_poses`` frames seed the clip, and the modalities).
 
         How to sample is a :class:`~diffgesture_lite.sampling.SamplingConfig` (``sampling``, whose
         fields may also be given as keywords: ``strategy``, ``ramp``, ``t0``, ``guidance``,
@@ -167,11 +167,13 @@ class DiffGesture(nn.Module):
         (a control). The model runs in eval mode during sampling. With ``return_trajectory``
         returns ``(x_0, trajectory)`` as :func:`~diffgesture_lite.diffusion.ddpm_sample` does.
         """
-        if isinstance(batch, torch.Tensor):
-            batch = {"poses": batch, "audio": audio, "words": words, "speaker": speaker}
-        elif audio is not None or words is not None or speaker is not None:
-            raise ValueError("give the context either in the batch dict or as audio=/words=/speaker= "
-                             "next to seed poses, not both")
+        if batch is None:
+            if seed_poses is None:
+                raise ValueError("sample needs seed_poses (B, n_pre, C) (with the modalities) or batch=")
+            batch = {"poses": seed_poses, "audio": audio, "words": words, "speaker": speaker}
+        elif any(v is not None for v in (seed_poses, audio, words, speaker)):
+            raise ValueError("give the context either as batch= or as seed_poses with audio/words/speaker, "
+                             "not both")
         s = self.resolve_sampling(sampling, **overrides)
         T = self.schedule.num_steps
         was_training = self.training

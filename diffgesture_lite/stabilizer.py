@@ -34,6 +34,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from .clip import N_POSES
+
 __all__ = ["NoiseStrategy", "Naive", "Constant", "Thresholding", "Smooth", "RAMPS", "make_strategy",
            "STRATEGIES", "AUTHORS_T0", "AUTHORS_RAMP", "check_t0", "check_ramp", "property1_check"]
 
@@ -230,7 +232,7 @@ def make_strategy(strategy: str | NoiseStrategy, t0: int = AUTHORS_T0, ramp: str
 # ----------------------------------------------------------------------------------------------
 
 
-def property1_check(strategy: NoiseStrategy, t: int, n_samples: int = 20000, n_frames: int = 34,
+def property1_check(strategy: NoiseStrategy, t: int, n_samples: int = 20000, n_frames: int = N_POSES,
                     n_channels: int = 8, generator: torch.Generator | None = None) -> dict:
     """Draw ``n_samples`` clips of noise at step t and test Property 1 on them.
 

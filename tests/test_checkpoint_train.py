@@ -9,6 +9,7 @@ import torch
 
 from diffgesture_lite import DiffGesture, SyntheticCoSpeech, preset
 from diffgesture_lite.checkpoint import CheckpointError, load_model, save_model
+from diffgesture_lite.resources import DEFAULT_MODEL_PATH
 from diffgesture_lite.train import train, validation_loss
 
 PKG = Path(__file__).resolve().parents[1] / "diffgesture_lite"
@@ -32,7 +33,7 @@ def test_round_trip_gives_identical_samples(tmp_path, small_data):
     assert meta["config"]["hidden"] == 64 and len(meta["mean_dir"]) == 27 and meta["info"]["note"] == "test"
     m2 = load_model(tmp_path / "ck")
     torch.testing.assert_close(m2.mean_dir, tr.mean_dir)
-    kw = dict(seed_poses=tr.poses[:2, :4], audio=tr.audio[:2], sampler="ddim", steps=5)
+    kw = dict(seed_poses=tr.poses[:2, :4], audio=tr.audio[:2], sampler="ddim", ddim_steps=5)
     a = m.sample(**kw, generator=torch.Generator().manual_seed(3))
     b = m2.sample(**kw, generator=torch.Generator().manual_seed(3))
     assert torch.equal(a, b)
@@ -109,7 +110,8 @@ def test_training_time_budget_and_bad_arguments(small_data):
 def test_shipped_model_loads_small_and_matches_the_tiny_preset():
     m = load_model()
     assert m.cfg == preset("tiny")
-    shipped = Path(__file__).resolve().parents[1] / "assets" / "tiny_model"
+    shipped = PKG / "assets" / "tiny_model"                 # package data, found by importlib.resources
+    assert DEFAULT_MODEL_PATH == shipped and (shipped / "model.safetensors").is_file()
     size = sum(f.stat().st_size for f in shipped.iterdir())
     assert size <= 5 * 2**20
     assert m.n_parameters() == 280_951

@@ -8,20 +8,20 @@ import torch
 from diffgesture_lite.data import (
     AUDIO_LEN,
     FPS,
-    MAX_ONSETS,
+    MAX_STRESSED_ONSETS,
     N_POSES,
     SR,
     STRIDE,
     SyntheticCoSpeech,
     make_talk,
     train_mean_dir,
-    window_onsets,
+    window_stressed_onsets,
 )
 from diffgesture_lite.skeleton import TED_GESTURE
 
 WINDOW_SECONDS = N_POSES / FPS
 
-FIELDS = ("audio", "poses", "words", "speaker", "onsets", "talk_index", "start_frame")
+FIELDS = ("audio", "poses", "words", "speaker", "stressed_onsets", "talk_index", "start_frame")
 
 
 def _assert_same(a: SyntheticCoSpeech, b: SyntheticCoSpeech):
@@ -94,7 +94,7 @@ def test_item_shapes_and_dtypes(small_split):
     assert item["poses"].shape == (N_POSES, 27) and item["poses"].dtype == torch.float32
     assert item["words"].shape == (N_POSES,) and item["words"].dtype == torch.long
     assert item["speaker"].shape == () and item["speaker"].dtype == torch.long
-    assert item["onsets"].shape == (MAX_ONSETS,)
+    assert item["stressed_onsets"].shape == (MAX_STRESSED_ONSETS,)
     assert AUDIO_LEN == 36267 and N_POSES == 34
     for v in (item["audio"], item["poses"]):
         assert torch.isfinite(v).all()
@@ -135,7 +135,7 @@ def test_windows_are_cut_from_their_talk(small_split):
                                    atol=1e-5, rtol=0)
         expected = talk.stressed_onsets[(talk.stressed_onsets >= s / FPS)
                                         & (talk.stressed_onsets < s / FPS + WINDOW_SECONDS)] - s / FPS
-        np.testing.assert_allclose(window_onsets(ds[w]), expected, atol=1e-5)
+        np.testing.assert_allclose(window_stressed_onsets(ds[w]), expected, atol=1e-5)
 
 
 def test_mean_subtraction(train_split):
@@ -153,7 +153,7 @@ def test_mean_subtraction(train_split):
 def test_onsets_lie_inside_their_window(test_split):
     n = 0
     for w in range(len(test_split)):
-        o = window_onsets(test_split[w])
+        o = window_stressed_onsets(test_split[w])
         assert np.all(o >= 0) and np.all(o < WINDOW_SECONDS)
         assert np.all(np.diff(o) > 0)
         n += len(o)
@@ -229,7 +229,7 @@ def beats_and_onsets(train_split, test_split):
     mean_change = (np.abs(np.diff(ang, axis=1)) / np.pi).reshape(-1, len(pairs)).mean(0)  # BC's normaliser
     dirs = test_split.dirs(test_split.poses).double().numpy()
     beats = _motion_beats(dirs, mean_change, pairs, sk.bc_threshold)
-    onsets = [window_onsets(test_split[w]) for w in range(len(test_split))]
+    onsets = [window_stressed_onsets(test_split[w]) for w in range(len(test_split))]
     return beats, onsets, mean_change
 
 

@@ -152,7 +152,7 @@ def _oracle(sched, x0):
 @pytest.mark.parametrize("noise", ["naive", "thresholding", "smooth"])
 def test_ddpm_with_oracle_returns_x0(sched, noise):
     x0 = torch.randn(2, 34, 27, generator=torch.Generator().manual_seed(0)) * 0.5
-    out = ddpm_sample(_oracle(sched, x0), sched, x0.shape, noise=noise,
+    out = ddpm_sample(_oracle(sched, x0), sched, x0.shape, strategy=noise,
                       generator=torch.Generator().manual_seed(1))
     torch.testing.assert_close(out, x0, atol=1e-4, rtol=1e-4)
 
@@ -190,7 +190,7 @@ def test_sampler_argument_checks(sched):
     with pytest.raises(ValueError, match="x_T"):
         ddpm_sample(eps_fn, sched, (1, 3, 2), x_T=torch.zeros(1, 3, 3))
     with pytest.raises(ValueError, match="steps"):
-        ddpm_sample(eps_fn, sched, (1, 3, 2), noise=Thresholding(25, num_steps=100))
+        ddpm_sample(eps_fn, sched, (1, 3, 2), strategy=Thresholding(25, num_steps=100))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -222,8 +222,8 @@ def test_ddim_trajectory(sched):
 
 STRATEGIES = [("naive", "quadratic"), ("constant", "quadratic"), ("thresholding", "quadratic"),
               ("smooth", "quadratic"), ("smooth", "linear"), ("smooth", "cosine"), ("smooth", "step")]
-SAMPLERS = [dict(sampler="ddpm"), dict(sampler="ddim", steps=10, eta=0.0),
-            dict(sampler="ddim", steps=10, eta=0.5)]
+SAMPLERS = [dict(sampler="ddpm"), dict(sampler="ddim", ddim_steps=10, eta=0.0),
+            dict(sampler="ddim", ddim_steps=10, eta=0.5)]
 
 
 @pytest.fixture(scope="module")
@@ -232,13 +232,13 @@ def clip_inputs(small_split):
     return b["poses"][:, :4], b["audio"]
 
 
-@pytest.mark.parametrize("noise, schedule", STRATEGIES, ids=[f"{n}-{s}" for n, s in STRATEGIES])
+@pytest.mark.parametrize("strategy, ramp", STRATEGIES, ids=[f"{n}-{s}" for n, s in STRATEGIES])
 @pytest.mark.parametrize("kw", SAMPLERS, ids=["ddpm", "ddim", "ddim-eta"])
-def test_same_seed_same_sample(tiny50, clip_inputs, noise, schedule, kw):
+def test_same_seed_same_sample(tiny50, clip_inputs, strategy, ramp, kw):
     seed_poses, audio = clip_inputs
 
     def run(seed):
-        return tiny50.sample(seed_poses, audio, noise=noise, schedule=schedule, t0=25,
+        return tiny50.sample(seed_poses, audio, strategy=strategy, ramp=ramp, t0=25,
                              generator=torch.Generator().manual_seed(seed), **kw)
 
     a, b = run(0), run(0)

@@ -13,6 +13,7 @@ from scipy.io import wavfile
 from diffgesture_lite import explorer as E
 from diffgesture_lite.data import AUDIO_LEN, FPS, SR, make_talk
 from diffgesture_lite.metrics import beat_consistency
+from diffgesture_lite.sampling import SamplingConfig
 from diffgesture_lite.stabilizer import STRATEGIES, make_strategy
 
 T50 = 50  # the tiny50 fixture's diffusion steps
@@ -42,43 +43,21 @@ def explorer(tiny50, test_split, mean_change):
 
 
 # ----------------------------------------------------------------------------------------------
-# validation
+# settings (validated by SamplingConfig: tests/test_sampling.py)
 # ----------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(strategy="jittery"), "unknown noise strategy"),
-    (dict(schedule="cubic"), "unknown smooth-sampling schedule"),
-    (dict(t0=-1), "t0 must be an integer in 0..50"),
-    (dict(t0=T50 + 1), "t0 must be an integer in 0..50"),
-    (dict(t0=2.5), "t0 must be an integer"),
-    (dict(strategy="smooth", t0=0), "needs t0 >= 1"),
-    (dict(guidance=-0.5), "guidance scale must be a finite number >= 0"),
-    (dict(guidance=float("nan")), "guidance scale"),
-    (dict(sampler="euler"), "unknown sampler"),
-    (dict(sampler="ddim", steps=T50 + 1), "DDIM steps must be an integer in 1..50"),
-    (dict(sampler="ddim", steps=0), "DDIM steps"),
-    (dict(sampler="ddim", eta=-1.0), "eta must be"),
-])
-def test_check_sampling_rejects_bad_settings(tiny50, kw, match):
-    with pytest.raises(ValueError, match=match):
-        E.check_sampling(tiny50, **kw)
-
-
-def test_check_sampling_returns_the_strategy(tiny50):
-    s = E.check_sampling(tiny50, "smooth", t0=10, schedule="linear")
-    np.testing.assert_allclose(s.correlation(), [s.sigma_a1(t) ** 2 for t in range(T50 + 1)])
-    assert s.sigma_a1(0) == 1.0 and s.sigma_a1(10) == 0.0
-    assert E.check_sampling(tiny50, "thresholding", t0=0).sigma_a1(1) == 0.0  # t0 = 0 is allowed here
-    # DDPM ignores the DDIM step count, so an out-of-range one is no error there
-    assert E.check_sampling(tiny50, "naive", sampler="ddpm", steps=10 ** 6).name == "naive"
-
-
-def test_noise_steps():
-    assert list(E.noise_steps(T50, "ddpm")) == list(range(T50, 1, -1))
-    assert len(E.noise_steps(T50, "ddim", steps=10, eta=0.0)) == 0  # deterministic DDIM draws none
-    ts = E.noise_steps(500, "ddim", steps=50, eta=1.0)
-    assert len(ts) == 49 and ts.max() == 500 and ts.min() > 1 and np.all(np.diff(ts) < 0)
+def test_explorer_starts_with_the_sampling_defaults(tiny50, test_split, mean_change):
+    ex = E.Explorer(tiny50, test_split=test_split, mean_change=mean_change, n_noise_samples=0)
+    want = tiny50.resolve_sampling(ddim_steps=T50)     # the model's T caps the DDIM slider's start
+    assert {k: ex.settings[k] for k in E.SAMPLING_SETTINGS} == {k: getattr(want, k) for k in E.SAMPLING_SETTINGS}
+    assert ex.settings["sampler"] == "ddpm" and ex.settings["eta"] == 0.0 and ex.settings["t0"] == 25
+    s, sampling = ex.validate()
+    assert sampling == want
+    for bad, match in ((dict(guidance=float("nan")), "guidance scale"), (dict(t0=T50 + 1), "t0 must be"),
+                       (dict(steps=3), "'steps' is now 'ddim_steps'"), (dict(source="mic"), "audio source")):
+        with pytest.raises(ValueError, match=match):
+            ex.validate(**bad)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -88,7 +67,7 @@ def test_noise_steps():
 
 def test_generate_clip_shapes_and_determinism(tiny50, test_split):
     item = test_split[7]
-    kw = dict(seed_poses=item["poses"][:4], strategy="smooth", t0=20, sampler="ddim", steps=10, eta=1.0)
+    kw = dict(seed_poses=item["poses"][:4], strategy="smooth", t0=20, sampler="ddim", ddim_steps=10, eta=1.0)
     a = E.generate_clip(tiny50, item["audio"], seed=3, **kw)
     assert a["poses"].shape == a["dirs"].shape == (34, 27)
     norms = np.linalg.norm(a["dirs"].reshape(34, 9, 3), axis=-1)
@@ -107,9 +86,9 @@ def test_generate_clip_shapes_and_determinism(tiny50, test_split):
 
 
 def test_generate_clip_short_and_long_audio(tiny50, talk_audio):
-    short = E.generate_clip(tiny50, talk_audio[: SR // 2], sampler="ddim", steps=5)   # padded to one clip
+    short = E.generate_clip(tiny50, talk_audio[: SR // 2], sampler="ddim", ddim_steps=5)  # padded to one clip
     assert short["dirs"].shape == (34, 27)
-    long = E.generate_clip(tiny50, talk_audio, sampler="ddim", steps=5)               # generate_long
+    long = E.generate_clip(tiny50, talk_audio, sampler="ddim", ddim_steps=5)          # generate_long
     assert long["dirs"].shape == (int(len(talk_audio) / SR * FPS), 27)
     with pytest.raises(ValueError, match="1-D float waveform"):
         E.generate_clip(tiny50, np.zeros((2, AUDIO_LEN), np.float32))
@@ -138,7 +117,7 @@ def test_clip_metrics(test_split, mean_change):
 
 @pytest.mark.parametrize("name", STRATEGIES)
 def test_noise_correlation_matches_sigma_a1_squared(name):
-    s = make_strategy(name, t0=20, schedule="quadratic", num_steps=T50)
+    s = make_strategy(name, t0=20, ramp="quadratic", num_steps=T50)
     c = E.noise_correlation(s, n_samples=400, n_channels=27, generator=torch.Generator().manual_seed(0))
     np.testing.assert_allclose(c["predicted"], [s.sigma_a1(t) ** 2 for t in range(T50 + 1)])
     pred = c["predicted"][c["t_empirical"]]
@@ -153,7 +132,8 @@ def test_figures(test_split, mean_change):
     from matplotlib.animation import FuncAnimation
 
     s = make_strategy("smooth", t0=20, num_steps=T50)
-    fig = E.noise_correlation_figure(s, E.noise_correlation(s, n_samples=50), used_t=E.noise_steps(T50))
+    fig = E.noise_correlation_figure(s, E.noise_correlation(s, n_samples=50),
+                                     used_t=SamplingConfig().noise_steps(T50))
     ax = fig.axes[0]
     np.testing.assert_allclose(ax.lines[0].get_ydata(), s.correlation()[1:])  # the curve is sigma_a1^2
     plt.close(fig)
@@ -207,11 +187,12 @@ def test_decode_upload_rejects_non_audio(data, match):
 
 
 def test_explorer_update(explorer, talk_audio):
-    r = explorer.update(strategy="thresholding", t0=10, window=3, sampler="ddim", steps=10, seed=1)
+    r = explorer.update(strategy="thresholding", t0=10, window=3, sampler="ddim", ddim_steps=10, eta=1.0, seed=1)
     assert r["dirs"].shape == r["truth"].shape == (34, 27)
     assert set(r["metrics"]) == {"generated", "ground_truth"}
     assert r["audio"].shape == (int(math.ceil(34 / FPS * SR)),)
     np.testing.assert_allclose(r["correlation"]["predicted"], r["strategy"].correlation())
+    assert len(r["noise_steps"]) == 9 and r["sampling"].ddim_steps == 10          # DDIM-10, eta 1
     assert explorer.settings["t0"] == 10 and explorer.result is r
     with pytest.raises(ValueError, match="unknown explorer setting"):
         explorer.update(temperature=2)
@@ -232,22 +213,24 @@ def test_widget_builds_and_follows_the_controls(tiny50, test_split, mean_change)
     import ipywidgets as W
 
     w = E.build_explorer(tiny50, test_split=test_split, mean_change=mean_change, n_noise_samples=0,
-                         animate=False, steps=10)
+                         animate=False, ddim_steps=10)
     ex = w.explorer
     assert isinstance(w, W.Widget) and ex.last_error is None
     assert ex.result is not None and ex.result["settings"]["strategy"] == "smooth"   # built = ran once
     ex.controls["strategy"].value = "naive"             # as a user would: interactive's observer runs
     ex.check()
-    assert ex.result["settings"]["strategy"] == "naive" and ex.controls["schedule"].disabled
+    assert ex.result["settings"]["strategy"] == "naive" and ex.controls["ramp"].disabled
     naive = ex.result["poses"]
-    smooth = ex.set_controls(strategy="smooth", schedule="quadratic")["poses"]
+    smooth = ex.set_controls(strategy="smooth", ramp="quadratic")["poses"]
     assert np.abs(naive - smooth).max() > 1e-3           # same seed, different noise strategy
     again = ex.set_controls(seed=5)["poses"]
     back = ex.set_controls(seed=0)["poses"]
     assert np.abs(again - back).max() > 1e-3
     np.testing.assert_array_equal(back, smooth)          # the same seed gives the same clip
+    ex.set_controls(sampler="ddim")
+    assert not ex.controls["ddim_steps"].disabled and ex.result["settings"]["sampler"] == "ddim"
     ex.set_controls(sampler="ddpm")
-    assert ex.controls["steps"].disabled and ex.result["settings"]["sampler"] == "ddpm"
+    assert ex.controls["ddim_steps"].disabled and ex.result["settings"]["sampler"] == "ddpm"
     with pytest.raises(ValueError, match="t0 must be"):  # checked before a slider could clamp it
         ex.set_controls(t0=T50 + 5)
     assert ex.controls["t0"].value != T50 + 5
@@ -255,7 +238,7 @@ def test_widget_builds_and_follows_the_controls(tiny50, test_split, mean_change)
 
 def test_widget_upload(tiny50, test_split, mean_change, talk_audio):
     ex = E.Explorer(tiny50, test_split=test_split, mean_change=mean_change, n_noise_samples=0,
-                    animate=False, steps=5)
+                    animate=False, sampler="ddim", ddim_steps=5)
     ex.build()
     raw = _wav_bytes(talk_audio[:SR])
     ex.upload_widget.value = ({"name": "hello.wav", "type": "audio/wav", "size": len(raw), "content": memoryview(raw),
@@ -273,7 +256,7 @@ def test_widget_upload(tiny50, test_split, mean_change, talk_audio):
 
 def test_failing_callback_is_surfaced(tiny50, test_split, mean_change, monkeypatch):
     ex = E.Explorer(tiny50, test_split=test_split, mean_change=mean_change, n_noise_samples=0,
-                    animate=False, steps=5)
+                    animate=False, sampler="ddim", ddim_steps=5)
     ex.build()
     ex.check()
 

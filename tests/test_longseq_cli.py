@@ -1,5 +1,8 @@
-"""Long-sequence stitching, audio loading, and the command line's handling of bad input."""
+"""Long-sequence stitching, audio loading, and the command line's handling of bad input: a
+user's mistake is exit 2 and one line, a bug is a traceback, library warnings stay quiet."""
 
+import os
+import re
 import subprocess
 import sys
 
@@ -22,10 +25,12 @@ class _RecordingModel:
         self.null_context = torch.zeros(1)
         self.seeds = []
         self.audio_lengths = []
+        self.generators = []
 
-    def sample(self, seed_poses, audio=None, words=None, speaker=None, generator=None, **kw):
-        self.seeds.append(seed_poses[0].clone())
-        self.audio_lengths.append(audio.shape[1])
+    def sample(self, batch, sampling=None, generator=None):
+        self.seeds.append(batch["poses"][0].clone())
+        self.audio_lengths.append(batch["audio"].shape[1])
+        self.generators.append(generator)
         return torch.full((1, 34, 27), float(len(self.seeds)))
 
 
@@ -40,6 +45,9 @@ def test_windows_seeds_and_crossfade():
     assert torch.equal(m.seeds[1], torch.full((4, 27), 1.0))  # last 4 frames of window 1
     torch.testing.assert_close(out[30:34, 0], torch.tensor([1.2, 1.4, 1.6, 1.8]))  # linear cross-fade 1 -> 2
     assert torch.all(out[34:60] == 2) and torch.all(out[64:90] == 3) and torch.all(out[:30] == 1)
+    assert m.generators[0] is m.generators[1] is m.generators[2]       # one generator through all windows
+    with pytest.raises(ValueError, match="'steps' is now 'ddim_steps'"):
+        generate_long(m, audio, steps=5)                                # settings are validated once, up front
 
 
 def test_given_seed_pose_and_bad_seed_shape():
@@ -94,12 +102,59 @@ def test_cli_unknown_option_value_exits_2_with_one_line():
     assert len(lines) == 1 and "wobbly" in lines[0] and "Traceback" not in r.stderr
 
 
+@pytest.fixture(scope="module")
+def speech_wav(tmp_path_factory):
+    path = tmp_path_factory.mktemp("audio") / "speech.wav"
+    rng = np.random.default_rng(0)
+    wavfile.write(path, 22050, (0.2 * rng.normal(size=22050 * 3)).astype(np.float32))
+    return path
+
+
+@pytest.mark.parametrize("option, match", [
+    (["--guidance", "nan"], "guidance scale must be a finite number"),
+    (["--guidance", "inf"], "guidance scale must be a finite number"),
+    (["--sampler", "ddim", "--eta", "nan"], "eta must be a finite number"),
+    (["--t0", "501"], r"t0 must be an integer in 0\.\.500"),
+    (["--sampler", "ddim", "--ddim-steps", "0"], "DDIM steps"),
+])
+def test_cli_bad_sampling_values_exit_2(tmp_path, capsys, speech_wav, option, match):
+    out = tmp_path / "g.npz"
+    assert main(["generate", "--audio", str(speech_wav), "--out", str(out), *option]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(match, err[0]), err
+    assert not out.exists()                              # nothing written, no NaN file
+
+
+def test_cli_bug_shows_its_traceback(monkeypatch, tmp_path, speech_wav):
+    """A ValueError that is not the user's fault is not turned into a one-line usage error."""
+    import diffgesture_lite.longseq as longseq
+
+    def broken(*args, **kwargs):
+        raise ValueError("internal bug: shapes do not match")
+
+    monkeypatch.setattr(longseq, "generate_long", broken)
+    with pytest.raises(ValueError, match="internal bug"):
+        main(["generate", "--audio", str(speech_wav), "--out", str(tmp_path / "g.npz")])
+
+
+def test_cli_not_audio_is_one_line_without_library_warnings(tmp_path):
+    notes = tmp_path / "not_audio.txt"
+    notes.write_text("these are my notes, not audio\n" * 50)
+    env = dict(os.environ, PYTHONWARNINGS="default")   # warnings on, as a user's shell may have them
+    r = subprocess.run([sys.executable, "-m", "diffgesture_lite", "generate", "--audio", str(notes), "--out",
+                        str(tmp_path / "o.npz")], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert "cannot read" in lines[0] and "not_audio.txt" in lines[0] and "Warning" not in r.stderr
+
+
 def test_cli_generate_writes_npz(tmp_path):
     rng = np.random.default_rng(0)
     wavfile.write(tmp_path / "speech.wav", 22050, (0.2 * rng.normal(size=22050 * 3)).astype(np.float32))
     out = tmp_path / "g.npz"
     assert main(["generate", "--audio", str(tmp_path / "speech.wav"), "--out", str(out), "--sampler", "ddim",
-                 "--steps", "5"]) == 0
+                 "--ddim-steps", "5"]) == 0
     z = np.load(out)
     assert z["dirs"].shape == (45, 27) and z["joints"].shape == (45, 10, 3) and int(z["fps"]) == 15
     assert np.isfinite(z["dirs"]).all()

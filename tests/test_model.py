@@ -178,17 +178,17 @@ def test_seed_channel(tiny50):
 @pytest.mark.parametrize("shape", [(2, 3, 27), (2, 4, 26), (4, 27)])
 def test_seed_poses_wrong_shape_raises(tiny50, shape):
     with pytest.raises(ValueError, match="seed_poses"):
-        tiny50.sample(torch.zeros(shape), torch.zeros(2, 36267), sampler="ddim", steps=2)
+        tiny50.sample(torch.zeros(shape), torch.zeros(2, 36267), sampler="ddim", ddim_steps=2)
 
 
 def test_sample_argument_checks(tiny50):
     seed, audio = torch.zeros(1, 4, 27), torch.zeros(1, 36267)
     with pytest.raises(ValueError, match="guidance"):
-        tiny50.sample(seed, audio, guidance=-1.0, sampler="ddim", steps=2)
+        tiny50.sample(seed, audio, guidance=-1.0, sampler="ddim", ddim_steps=2)
     with pytest.raises(ValueError, match="sampler"):
         tiny50.sample(seed, audio, sampler="euler")
     with pytest.raises(ValueError, match="audio"):
-        tiny50.sample(seed, None, sampler="ddim", steps=2)
+        tiny50.sample(seed, None, sampler="ddim", ddim_steps=2)
     with pytest.raises(ValueError, match="poses"):
         tiny50.loss({"poses": torch.zeros(1, 34, 26), "audio": audio})
 
@@ -196,7 +196,7 @@ def test_sample_argument_checks(tiny50):
 def test_sample_restores_training_mode(tiny50):
     tiny50.train()
     try:
-        out = tiny50.sample(torch.zeros(1, 4, 27), torch.zeros(1, 36267), sampler="ddim", steps=3,
+        out = tiny50.sample(torch.zeros(1, 4, 27), torch.zeros(1, 36267), sampler="ddim", ddim_steps=3,
                             generator=torch.Generator().manual_seed(0))
         assert out.shape == (1, 34, 27) and torch.isfinite(out).all()
         assert tiny50.training
@@ -268,7 +268,7 @@ def _manual_sample(model, seed_poses, audio, guidance, seed):
 @pytest.mark.parametrize("guidance", [0.0, 1.0, 1.15, 2.0])
 def test_guidance_matches_manual_mix(tiny50, cfg_inputs, guidance):
     seed_poses, audio = cfg_inputs
-    got = tiny50.sample(seed_poses, audio, guidance=guidance, sampler="ddim", steps=10, eta=0.0,
+    got = tiny50.sample(seed_poses, audio, guidance=guidance, sampler="ddim", ddim_steps=10, eta=0.0,
                         generator=torch.Generator().manual_seed(7))
     want = _manual_sample(tiny50, seed_poses, audio, guidance, seed=7)
     torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
@@ -278,7 +278,7 @@ def test_guidance_endpoints(tiny50, cfg_inputs):
     seed_poses, audio = cfg_inputs
 
     def run(**kw):
-        return tiny50.sample(seed_poses, audio, sampler="ddim", steps=10, eta=0.0,
+        return tiny50.sample(seed_poses, audio, sampler="ddim", ddim_steps=10, eta=0.0,
                              generator=torch.Generator().manual_seed(3), **kw)
 
     cond, uncond = run(guidance=1.0), run(guidance=0.0)

@@ -1,4 +1,4 @@
-"""The Diffusion Gesture Stabilizer (supplementary Section A): sigma_a1 schedules, Property 1
+"""The Diffusion Gesture Stabilizer (supplementary Section A): sigma_a1 ramps, Property 1
 (with a negative control that must fail it), argument checks, and the draw order."""
 
 import math
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from diffgesture_lite.stabilizer import (
-    SCHEDULES,
+    RAMPS,
     Constant,
     Naive,
     NoiseStrategy,
@@ -47,9 +47,9 @@ def test_authors_quadratic_table():
     np.testing.assert_allclose(s.correlation(), [s.sigma_a1(t) ** 2 for t in range(T + 1)])
 
 
-@pytest.mark.parametrize("schedule", sorted(SCHEDULES))
-def test_every_schedule_is_a_valid_ramp(schedule):
-    s = Smooth(schedule, T0, T)
+@pytest.mark.parametrize("ramp", sorted(RAMPS))
+def test_every_ramp_is_valid(ramp):
+    s = Smooth(ramp, T0, T)
     table = np.array([s.sigma_a1(t) for t in range(T + 1)])
     assert table[0] == pytest.approx(1.0) and table[1] > 0.8   # cold near t = 0
     assert np.all(table[T0 + 1:] == 0.0)                        # naive beyond t0
@@ -58,7 +58,7 @@ def test_every_schedule_is_a_valid_ramp(schedule):
 
 
 @pytest.mark.parametrize("t", [1, 10, 24, 25, 26, 100, 500])
-def test_step_schedule_equals_thresholding(t):
+def test_step_ramp_equals_thresholding(t):
     shape = (3, 34, 5)
     a = Smooth("step", T0, T).sample(shape, t, generator=torch.Generator().manual_seed(t))
     b = Thresholding(T0, T).sample(shape, t, generator=torch.Generator().manual_seed(t))
@@ -113,7 +113,7 @@ class WrongMix(NoiseStrategy):
     name = "wrong"
 
     def _sigma_a1(self, t):
-        return SCHEDULES["quadratic"](t, T0)
+        return RAMPS["quadratic"](t, T0)
 
     def sample(self, shape, t, generator=None, device=None, dtype=torch.float32):
         B, N, C = shape
@@ -160,22 +160,22 @@ def test_bad_t0_raises(t0):
         Smooth("quadratic", t0, T)
 
 
-def test_bad_schedules_raise():
+def test_bad_ramps_raise():
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         Smooth(lambda t, t0: 2.0, T0, T)
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         Smooth(lambda t, t0: -0.5 if t < 3 else 0.0, T0, T)
     with pytest.raises(ValueError, match="non-increasing"):
         Smooth(lambda t, t0: t / T, T0, T)
-    with pytest.raises(ValueError, match="unknown schedule"):
+    with pytest.raises(ValueError, match="unknown smooth-sampling ramp"):
         Smooth("exponential", T0, T)
-    with pytest.raises(ValueError, match="schedule"):
+    with pytest.raises(ValueError, match="ramp must be a name"):
         Smooth(3, T0, T)
     with pytest.raises(ValueError, match="t0 >= 1"):
         Smooth("quadratic", 0, T)
 
 
-def test_custom_callable_schedule():
+def test_custom_callable_ramp():
     s = Smooth(lambda t, t0: max(0.0, 1 - t / t0), 10, 50)
     assert s.sigma_a1(0) == 1.0 and s.sigma_a1(5) == 0.5 and s.sigma_a1(10) == 0.0
 
@@ -185,8 +185,8 @@ def test_make_strategy():
     assert isinstance(make_strategy("constant", num_steps=T), Constant)
     th = make_strategy("thresholding", t0=10, num_steps=T)
     assert isinstance(th, Thresholding) and th.t0 == 10
-    sm = make_strategy("smooth", t0=10, schedule="cosine", num_steps=T)
-    assert isinstance(sm, Smooth) and sm.schedule_name == "cosine"
+    sm = make_strategy("smooth", t0=10, ramp="cosine", num_steps=T)
+    assert isinstance(sm, Smooth) and sm.ramp_name == "cosine"
     with pytest.raises(ValueError, match="unknown noise strategy"):
         make_strategy("pink", num_steps=T)
     with pytest.raises(ValueError, match="steps"):
