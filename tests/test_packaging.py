@@ -1,11 +1,15 @@
-"""Packaging and repository hygiene: the two dependency lists agree, notebooks are committed
-without outputs, ruff passes, and the public API imports."""
+"""Packaging and repository hygiene: the two dependency lists agree, a wheel carries the shipped
+model and runs from any directory, notebooks are committed without outputs, ruff passes, and the
+public API imports."""
 
 import importlib.util
 import json
+import os
 import re
+import shutil
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -86,6 +90,63 @@ def test_project_metadata():
 
 
 # ----------------------------------------------------------------------------------------------
+# the wheel: package data, and a non-editable install that runs from elsewhere
+# ----------------------------------------------------------------------------------------------
+
+SHIPPED = ("diffgesture_lite/assets/tiny_model/model.safetensors", "diffgesture_lite/assets/tiny_model/model.json",
+           "diffgesture_lite/assets/pose_ae.safetensors", "diffgesture_lite/assets/pose_ae.json",
+           "diffgesture_lite/results/ablations.json", "diffgesture_lite/py.typed")
+
+
+def test_package_data_declared_in_pyproject_exists():
+    for path in SHIPPED:
+        assert (ROOT / path).is_file(), path
+
+
+@pytest.mark.skipif(importlib.util.find_spec("setuptools") is None or importlib.util.find_spec("wheel") is None,
+                    reason="building a wheel without isolation needs setuptools and wheel")
+def test_wheel_installs_and_generates_from_another_directory(tmp_path):
+    """Build a wheel of a clean copy of the sources (so that no stale build/ folder leaks into
+    it), install it into a fresh folder, and run ``generate`` from a third directory (~30 s)."""
+    src = tmp_path / "src"
+    shutil.copytree(ROOT / "diffgesture_lite", src / "diffgesture_lite",
+                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    for f in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / f, src / f)
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    env = dict(os.environ, PIP_NO_INDEX="1")            # nothing to download: --no-deps, no isolation
+    subprocess.run([*pip, "wheel", str(src), "--no-deps", "--no-build-isolation", "-w", str(tmp_path / "dist")],
+                   check=True, capture_output=True, text=True, env=env, timeout=180)
+    (wheel,) = (tmp_path / "dist").glob("diffgesture_lite-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    assert set(SHIPPED) <= names, sorted(set(SHIPPED) - names)
+    assert not any(n.startswith(("tests/", "benchmarks/", "notebooks/")) for n in names)
+    site = tmp_path / "site"
+    subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(wheel)], check=True,
+                   capture_output=True, text=True, env=env, timeout=180)
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    import numpy as np
+    from scipy.io import wavfile
+
+    rng = np.random.default_rng(0)
+    wavfile.write(elsewhere / "speech.wav", 16000, (0.2 * rng.normal(size=16000 * 3)).astype(np.float32))
+    run_env = dict(os.environ, PYTHONPATH=str(site), MPLBACKEND="Agg", OMP_NUM_THREADS="1")
+    where = subprocess.run([sys.executable, "-c", "import diffgesture_lite.resources as r; "
+                            "print(r.__file__); print(r.DEFAULT_MODEL_PATH)"],
+                           cwd=elsewhere, env=run_env, capture_output=True, text=True, timeout=120)
+    module_file, model_dir = where.stdout.split()
+    assert Path(module_file).is_relative_to(site) and Path(model_dir).is_relative_to(site), where.stdout
+    r = subprocess.run([sys.executable, "-m", "diffgesture_lite", "generate", "--audio", "speech.wav", "--out",
+                        "g.npz", "--sampler", "ddim", "--ddim-steps", "3"],
+                       cwd=elsewhere, env=run_env, capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    z = np.load(elsewhere / "g.npz")
+    assert z["dirs"].shape == (45, 27) and np.isfinite(z["dirs"]).all()
+
+
+# ----------------------------------------------------------------------------------------------
 # notebooks
 # ----------------------------------------------------------------------------------------------
 
@@ -140,3 +201,73 @@ def test_public_api():
 
     for name in diffgesture_lite.__all__:
         assert hasattr(diffgesture_lite, name), name
+
+
+def test_clip_constants_agree_with_the_config():
+    """The clip's numbers live in diffgesture_lite.clip; ModelConfig's defaults must match them."""
+    from diffgesture_lite import ModelConfig
+    from diffgesture_lite.clip import AUDIO_LEN, N_POSES, N_PRE_POSES
+    from diffgesture_lite.encoder import WavEncoder
+
+    assert (ModelConfig().n_poses, ModelConfig().n_pre_poses) == (N_POSES, N_PRE_POSES)
+    assert WavEncoder().audio_len == AUDIO_LEN
+
+
+def _local_imports(path: Path, package: str, top_level_only: bool) -> set[str]:
+    """Modules of ``package`` that the file imports (``from .x import``, ``from package.x import``)."""
+    import ast
+
+    tree = ast.parse(path.read_text())
+    nodes = tree.body if top_level_only else list(ast.walk(tree))
+    out = set()
+    for node in nodes:
+        if isinstance(node, ast.ImportFrom):
+            if node.level == 1 and node.module:
+                out.add(node.module.split(".")[0])
+            elif node.level == 1:                                # from . import x
+                out.update(a.name for a in node.names)
+            elif node.module and node.module.startswith(package + "."):
+                out.add(node.module.split(".")[1])
+    return out
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}
+
+    def visit(n, stack):
+        state[n] = 1
+        for m in sorted(graph.get(n, ())):
+            if state.get(m) == 1:
+                return stack[stack.index(m):] + [m] if m in stack else [n, m]
+            if m not in state and (c := visit(m, stack + [m])):
+                return c
+        state[n] = 2
+        return None
+
+    for n in sorted(graph):
+        if n not in state and (c := visit(n, [n])):
+            return c
+    return None
+
+
+@pytest.mark.parametrize("package, top_level_only", [("benchmarks", False), ("diffgesture_lite", True)])
+def test_no_import_cycles(package, top_level_only):
+    """No cycle among the modules of benchmarks/ (counting imports inside functions too) or of the
+    package (module-level imports)."""
+    files = {p.stem: p for p in (ROOT / package).glob("*.py") if p.stem != "__main__"}
+    graph = {name: _local_imports(p, package, top_level_only) & set(files) - {name} for name, p in files.items()}
+    graph.pop("__init__", None)
+    assert _cycle(graph) is None, _cycle(graph)
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]    # the check can fail
+
+
+def test_benchmarks_use_no_private_names_of_the_package():
+    import ast
+
+    for path in sorted((ROOT / "benchmarks").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("diffgesture_lite"):
+                assert not any(a.name.startswith("_") for a in node.names), (path.name, ast.dump(node))
+                assert not any(part.startswith("_") for part in node.module.split(".")), path.name
+            if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+                assert not (isinstance(node.value, ast.Name) and node.value.id.startswith("dgl")), path.name
