@@ -1,8 +1,8 @@
 """sampling: clips/s of the tiny model with guidance, and the sampler's own overhead per step.
 
 Clips/s for DDPM-500 and DDIM-50 at batch 1 and 32 (``model.sample`` with classifier-free
-guidance 1.15, the default smooth noise). The model is the shipped one when
-``assets/tiny_model`` exists, else a fresh tiny DiffGesture: only speed is measured here.
+guidance 1.15, the default smooth noise). The model is the package's shipped one
+(or ``--model``) when it exists, else a fresh tiny DiffGesture: only speed is measured here.
 
 Sampler overhead (target <= 5% of a step): a guided DDPM-500 sample costs the context (audio
 encoder, once), 500 denoiser forwards at batch 2B, and the sampler's own work per step (noise

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from diffgesture_lite import DiffGesture, ModelConfig, preset
+from diffgesture_lite.config import context_flags
 from diffgesture_lite.denoiser import build_denoiser, denoiser_input, time_embedding
 from diffgesture_lite.diffusion import ddim_sample
 
@@ -286,3 +287,19 @@ def test_guidance_endpoints(tiny50, cfg_inputs):
     assert (cond - uncond).abs().max() > 1e-3                   # and it differs from s = 1
     # the default scale is the config's 1.15, between and beyond the two endpoints
     torch.testing.assert_close(run(), run(guidance=1.15))
+
+
+# ----------------------------------------------------------------------------------------------
+# context codes (Table 2)
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("code", ["000", "001", "010", "100", "011", "101", "110", "111"])
+def test_context_flags_inverts_context_code(code):
+    assert preset("tiny", **context_flags(code)).context_code == code
+
+
+@pytest.mark.parametrize("bad", ["10", "1a0", "1001", 100, ""])
+def test_context_flags_rejects_bad_codes(bad):
+    with pytest.raises(ValueError, match="three 0/1 digits"):
+        context_flags(bad)
