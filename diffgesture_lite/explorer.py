@@ -123,6 +123,7 @@ class Explorer:
         self._check_keys(settings)
         s = self.settings | settings
         sampling = self.model.resolve_sampling(**{k: s[k] for k in SAMPLING_SETTINGS})
+        s |= {k: getattr(sampling, k) for k in SAMPLING_SETTINGS}   # None resolved (t0, guidance)
         if s["source"] not in SOURCES:
             raise ValueError(f"audio source must be one of {SOURCES}, got {s['source']!r}")
         w = s["window"]
