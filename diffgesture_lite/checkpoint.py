@@ -72,7 +72,7 @@ def save_model(model: DiffGesture, path: str | Path, mean_dir: torch.Tensor | No
 
 
 def load_model(path: str | Path | None = None, device: str | torch.device = "cpu") -> DiffGesture:
-    """Load a checkpoint folder (default: the shipped tiny model, package data ``assets/tiny_model``).
+    """Load a checkpoint folder (default: the shipped tiny model in ``assets/tiny_model``).
 
     The returned model is in eval mode, with ``model.mean_dir`` (pose_dim,) and ``model.meta``.
     """
