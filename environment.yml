@@ -18,6 +18,7 @@ dependencies:
   - jupyterlab>=4.0
   - ipykernel>=6.25
   - ruff>=0.4
+  - setuptools>=70.1
   - pip
   - pip:
       - -e .[dev]

@@ -47,7 +47,6 @@ def model_mean_dir(model) -> torch.Tensor:
     return torch.as_tensor(m, dtype=torch.float32) if m is not None else train_mean_dir(model.cfg.skeleton)
 
 
-
 def _seed_block(model, seed_poses) -> torch.Tensor:
     n_pre, C = model.cfg.n_pre_poses, model.cfg.pose_dim
     if seed_poses is None:

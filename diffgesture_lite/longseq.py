@@ -4,6 +4,10 @@ The audio is cut into 34-frame windows with stride 30. Each window is generated 
 4 generated frames of the previous window as its seed poses (the first window is seeded by a
 given pose, or the mean pose, i.e. zeros in model space), and the 4 overlapping frames are
 cross-faded linearly from the previous window into the new one.
+
+Reading audio files (:func:`load_audio`, :func:`check_audio`) lives here too: long sequences are
+where a user's own recording enters the package, and the command line and the explorer's
+uploads read files through these two functions only.
 """
 
 from __future__ import annotations

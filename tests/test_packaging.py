@@ -103,8 +103,17 @@ def test_package_data_declared_in_pyproject_exists():
         assert (ROOT / path).is_file(), path
 
 
-@pytest.mark.skipif(importlib.util.find_spec("setuptools") is None or importlib.util.find_spec("wheel") is None,
-                    reason="building a wheel without isolation needs setuptools and wheel")
+def _can_build_wheels() -> bool:
+    """setuptools >= 70.1 builds wheels itself; older ones need the ``wheel`` package."""
+    try:
+        import setuptools
+    except ImportError:
+        return False
+    major, minor = (int(x) for x in setuptools.__version__.split(".")[:2])
+    return (major, minor) >= (70, 1) or importlib.util.find_spec("wheel") is not None
+
+
+@pytest.mark.skipif(not _can_build_wheels(), reason="building a wheel without isolation needs setuptools")
 def test_wheel_installs_and_generates_from_another_directory(tmp_path):
     """Build a wheel of a clean copy of the sources (so that no stale build/ folder leaks into
     it), install it into a fresh folder, and run ``generate`` from a third directory (~30 s)."""
