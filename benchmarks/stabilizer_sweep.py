@@ -1,7 +1,7 @@
 """stabilizer_sweep: the Diffusion Gesture Stabilizer over t0 and ramps, with the shipped model.
 
 Naive noise, thresholding and smooth sampling with every ramp of
-:data:`diffgesture_lite.stabilizer.SCHEDULES` (the authors' quadratic, linear, cosine) at
+:data:`diffgesture_lite.stabilizer.RAMPS` (the authors' quadratic, linear, cosine) at
 t0 in {10, 25, 50, 100}, all DDPM-500 with guidance 1.15 from the same x_T (seed 0), on the
 synthetic test split: acceleration and jerk (joint positions), FGD, BC and Diversity, and the
 jerk relative to naive sampling. Notebook 05 reads ``benchmarks/results/stabilizer_sweep.json``.
@@ -31,11 +31,11 @@ GUIDANCE = 1.15
 
 def runs() -> dict:
     """name -> DiffGesture.sample keywords."""
-    out = {"naive": dict(noise="naive")}
+    out = {"naive": dict(strategy="naive")}
     for t0 in T0S:
-        out[f"thresholding t0={t0}"] = dict(noise="thresholding", t0=t0)
+        out[f"thresholding t0={t0}"] = dict(strategy="thresholding", t0=t0)
         for ramp in RAMPS:
-            out[f"smooth {ramp} t0={t0}"] = dict(noise="smooth", t0=t0, schedule=ramp)
+            out[f"smooth {ramp} t0={t0}"] = dict(strategy="smooth", t0=t0, ramp=ramp)
     return out
 
 

@@ -4,7 +4,8 @@ Every run trains the tiny preset with the course's recipe (``train.RECIPES["cour
 training talks, the way the shipped model is trained) for the same number of steps, batch and
 data, once per seed, then is evaluated like the shipped model: on the synthetic test split with
 DDPM-500, smooth sampling (the authors' quadratic schedule, t0 = 25) and guidance 1.15. Results
-go to ``benchmarks/results/ablations.json``: per setting the mean over seeds, its standard error
+go to the package's ``diffgesture_lite/results/ablations.json`` (shipped, read by
+notebook 08): per setting the mean over seeds, its standard error
 and every seed's run. A seed already there with the same budget is not repeated (the script can
 be resumed).
 
@@ -22,23 +23,25 @@ from pathlib import Path
 
 import torch
 
-from .config import preset
+from .config import BACKBONES, context_flags, preset
 from .data import SyntheticCoSpeech
 from .evaluate import evaluate
 from .metrics import load_feature_extractor
 from .model import DiffGesture
+from .resources import results_path
+from .sampling import SamplingConfig
 from .train import RECIPES, train
 
-__all__ = ["summarise", "TRAIN_TALKS", "METRICS", "CONTEXTS", "BACKBONES", "PAPER_TABLE2", "PAPER_TABLE3", "RESULTS", "run_name", "config_for",
-           "run_one", "runs", "load_results", "main", "EVAL_SAMPLING", "SAMPLER_NAME"]
+__all__ = ["summarise", "TRAIN_TALKS", "METRICS", "CONTEXTS", "TABLE3_BACKBONES", "PAPER_TABLE2", "PAPER_TABLE3",
+           "RESULTS", "run_name", "config_for", "run_one", "runs", "load_results", "main", "EVAL_SAMPLING",
+           "sampler_name"]
 
-RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "ablations.json"
-EVAL_SAMPLING = dict(sampler="ddpm", noise="smooth", t0=25, schedule="quadratic", guidance=1.15)
-SAMPLER_NAME = "ddpm-500, smooth t0=25, guidance 1.15"
+RESULTS = results_path("ablations.json")
+EVAL_SAMPLING = SamplingConfig()   # the defaults: how the shipped model is evaluated
 TRAIN_TALKS = 192
 METRICS = ("FGD", "BC", "Diversity", "acceleration", "jerk")
 CONTEXTS = ("000", "001", "010", "100", "011", "101", "110", "111")
-BACKBONES = ("gru", "conv")
+TABLE3_BACKBONES = tuple(b for b in BACKBONES if b != "transformer")  # against Table 2's "100"
 
 # the paper's numbers (TED Gesture) for the notebook's side-by-side
 PAPER_TABLE2 = {  # audio/text/speaker -> FGD, BC, Diversity
@@ -53,8 +56,12 @@ def run_name(context: str, backbone: str) -> str:
 
 
 def config_for(context: str, backbone: str):
-    return preset("tiny", backbone=backbone, use_audio=context[0] == "1", use_text=context[1] == "1",
-                  use_speaker=context[2] == "1")
+    return preset("tiny", backbone=backbone, **context_flags(context))
+
+
+def sampler_name(num_steps: int = 500) -> str:
+    """How the runs are evaluated, as recorded in the results (``"ddpm-500, smooth t0=25, guidance 1.15"``)."""
+    return EVAL_SAMPLING.resolve(num_steps, preset("tiny").guidance).describe(num_steps)
 
 
 def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) -> dict:
@@ -64,12 +71,13 @@ def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) 
     hist = train(model, data["train"], data["val"], steps=steps, batch_size=32, seed=seed, val_every=steps,
                  progress=False, **RECIPES["course"])
     t = time.perf_counter()
-    res = evaluate(model, data["test"], data["train48"], ae, controls=False, seed=seed, **EVAL_SAMPLING)
+    res = evaluate(model, data["test"], data["train48"], ae, controls=False,
+                   sampling=EVAL_SAMPLING.replace(seed=seed))
     row = res["rows"]["DiffGesture (tiny)"]
     return {"context": context, "backbone": backbone, "steps": steps, "seed": seed,
             "n_parameters": model.n_parameters(), "train_seconds": round(hist["seconds"], 1),
             "eval_seconds": round(time.perf_counter() - t, 1), "val_loss": hist["val_loss"][-1],
-            "metrics": row, "ground_truth": res["rows"]["ground truth"], "sampler": SAMPLER_NAME,
+            "metrics": row, "ground_truth": res["rows"]["ground truth"], "sampler": res["sampler"],
             "recipe": "course", "train_talks": TRAIN_TALKS, "torch": torch.__version__,
             "threads": torch.get_num_threads()}
 
@@ -89,7 +97,7 @@ def summarise(seed_runs: list[dict]) -> dict:
 
 
 def runs(only=None) -> list[tuple[str, str]]:
-    todo = [(c, "transformer") for c in CONTEXTS] + [("100", b) for b in BACKBONES]
+    todo = [(c, "transformer") for c in CONTEXTS] + [("100", b) for b in TABLE3_BACKBONES]
     if only:
         todo = [(c, b) for c, b in todo if c in only or b in only or run_name(c, b) in only]
     return todo
@@ -118,7 +126,7 @@ def main(argv=None) -> dict:
             name = run_name(context, backbone)
             results = json.loads(args.out.read_text()) if args.out.exists() else {}
             entry = results.get(name, {})
-            seed_runs = [r for r in entry.get("runs", []) if (r["steps"], r["sampler"]) == (args.steps, SAMPLER_NAME)]
+            seed_runs = [r for r in entry.get("runs", []) if (r["steps"], r["sampler"]) == (args.steps, sampler_name())]
             if any(r["seed"] == seed for r in seed_runs):
                 print(f"{name} seed {seed}: done already")
                 continue
@@ -129,10 +137,10 @@ def main(argv=None) -> dict:
                   f"jerk {m['jerk']:.1f} ({time.perf_counter() - t:.0f} s)", flush=True)
             results = json.loads(args.out.read_text()) if args.out.exists() else {}  # another process may write too
             entry = results.get(name, {})
-            seed_runs = [x for x in entry.get("runs", []) if (x["steps"], x["sampler"]) == (args.steps, SAMPLER_NAME)
+            seed_runs = [x for x in entry.get("runs", []) if (x["steps"], x["sampler"]) == (args.steps, sampler_name())
                          and x["seed"] != seed] + [r]
             seed_runs.sort(key=lambda x: x["seed"])
-            results[name] = {"context": context, "backbone": backbone, "steps": args.steps, "sampler": SAMPLER_NAME,
+            results[name] = {"context": context, "backbone": backbone, "steps": args.steps, "sampler": sampler_name(),
                              "seeds": [x["seed"] for x in seed_runs], "n_parameters": r["n_parameters"],
                              "ground_truth": r["ground_truth"], **summarise(seed_runs), "runs": seed_runs}
             args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -17,12 +17,12 @@ import torch
 from . import __version__
 from .config import ModelConfig
 from .model import DiffGesture
+from .resources import DEFAULT_MODEL_PATH
 
 __all__ = ["save_model", "load_model", "CheckpointError", "DEFAULT_MODEL_PATH", "FORMAT"]
 
 FORMAT = "diffgesture_lite/1"
 WEIGHTS, META = "model.safetensors", "model.json"
-DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[1] / "assets" / "tiny_model"
 
 
 class CheckpointError(ValueError):

@@ -15,8 +15,17 @@ from pathlib import Path
 __all__ = ["ModelConfig", "preset", "PRESETS", "BACKBONES", "PREDICTIONS", "TIME_EMBEDDINGS", "COURSE_RECIPE"]
 
 BACKBONES = ("transformer", "gru", "conv")
-PREDICTIONS = ("eps", "x0")
+PREDICTIONS = ("eps", "x0", "v")
 TIME_EMBEDDINGS = ("beta", "sinusoidal")
+
+
+def context_flags(code: str) -> dict[str, bool]:
+    """The inverse of :attr:`ModelConfig.context_code`: Table 2's three 0/1 digits (audio, text,
+    speaker) as ``ModelConfig`` fields, e.g. ``"101"`` -> ``use_audio=True, use_text=False,
+    use_speaker=True``."""
+    if not isinstance(code, str) or len(code) != 3 or set(code) - {"0", "1"}:
+        raise ValueError(f"a context code is three 0/1 digits (audio, text, speaker), e.g. '100', got {code!r}")
+    return {"use_audio": code[0] == "1", "use_text": code[1] == "1", "use_speaker": code[2] == "1"}
 
 
 @dataclass(frozen=True)
@@ -58,7 +67,7 @@ class ModelConfig:
     guidance: float = 1.15
     # training recipe of the denoiser. The paper's values are the defaults; the ``tiny`` preset
     # departs from them (see :func:`preset` and notebook 09 for what each change measures)
-    prediction: str = "eps"        # "eps" (the paper: predict the noise) or "x0" (predict the clean clip)
+    prediction: str = "eps"        # "eps" (the paper: the noise), "x0" (the clean clip) or "v" (their mix)
     time_embedding: str = "beta"   # "beta": [beta_t, sin, cos] (the paper); "sinusoidal": MLP(sin/cos of t)
     time_dim: int = 32             # width of the "sinusoidal" embedding fed to every frame
     standardize: bool = False      # scale every pose dimension to unit variance (the paper: mean only)

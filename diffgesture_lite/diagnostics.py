@@ -5,7 +5,8 @@ the ones the course uses to decide what a training recipe must fix:
 
 * :func:`error_by_t`: the training objective split by noise level. For each t the clean clip is
   noised with fixed draws, and we report the epsilon error ``|eps_hat - eps|^2`` and the x0 error
-  ``|x0_hat - x0|^2`` (model space, mean over frames and channels), plus the x0 error of the
+  ``|x0_hat - x0|^2`` (the model's diffusion space: standardised if the model standardises;
+  mean over frames and channels), plus the x0 error of the
   estimate's *temporal differences* (velocity), which is what the eye reads as tremble.
 * :func:`jitter_along_chain`: one reverse chain (DDPM, any noise strategy) with the trajectory
   kept; at chosen t we form the model's x0 estimate from x_t,
@@ -23,6 +24,7 @@ import torch
 
 from .diffusion import p_sample
 from .metrics import jitter
+from .sampling import SamplingConfig
 from .stabilizer import make_strategy
 
 __all__ = ["error_by_t", "jitter_along_chain", "jitter_injected", "DEFAULT_TS"]
@@ -49,6 +51,7 @@ def error_by_t(model, ds, ts=DEFAULT_TS, n: int = 128, seed: int = 0, audio=None
     """
     model.eval()
     x0, seed_poses, kw = _inputs(model, ds, n, audio)
+    x0, seed_poses = model.normalize(x0), model.normalize(seed_poses)   # errors in the diffusion space
     ctx = model.context(seed_poses, **kw)
     g = torch.Generator().manual_seed(seed)
     out = {"t": [], "eps_mse": [], "x0_mse": [], "x0_vel_mse": []}
@@ -73,26 +76,28 @@ def _dirs(model, poses):
 
 
 @torch.no_grad()
-def jitter_along_chain(model, ds, ts=DEFAULT_TS, n: int = 32, strategy: str = "smooth", guidance=None,
-                       seed: int = 0) -> dict:
-    """Jerk of x_t and of the x0 estimate along one DDPM chain (guided, ``strategy`` noise).
+def jitter_along_chain(model, ds, ts=DEFAULT_TS, n: int = 32, sampling: SamplingConfig | None = None) -> dict:
+    """Jerk of x_t and of the x0 estimate along one DDPM chain (``sampling``, default the paper's
+    sampler; it must be DDPM, so that the trajectory holds every t).
 
     Returns ``{"t": [...], "jerk_x_t": [...], "jerk_x0_hat": [...], "jerk_final": float,
     "jerk_truth": float}``; jerk of joint positions in units/s^3.
     """
     model.eval()
     x0, seed_poses, kw = _inputs(model, ds, n)
-    g = torch.Generator().manual_seed(seed)
-    final, traj = model.sample(seed_poses, **kw, noise=strategy, guidance=guidance, generator=g,
-                               return_trajectory=True)
+    s = model.resolve_sampling(sampling)
+    if s.sampler != "ddpm":
+        raise ValueError(f"jitter_along_chain needs the DDPM sampler (every t on the trajectory), got {s.sampler!r}")
+    final, traj = model.sample(seed_poses, **kw, sampling=s, return_trajectory=True)
     sk = model.cfg.skeleton
-    ctx = model.context(seed_poses, **kw)
-    eps_fn = model.guided_eps_fn(ctx, model.cfg.guidance if guidance is None else guidance)
+    ctx = model.context(model.normalize(seed_poses), **kw)
+    eps_fn = model.guided_eps_fn(ctx, s.guidance)
     sch = model.schedule
     out = {"t": [], "jerk_x_t": [], "jerk_x0_hat": []}
     for t in ts:
+        x_t = model.normalize(traj[t])                                   # back to the diffusion space
+        x0_hat = model.denormalize((x_t - sch.sqrt_one_minus_alpha_bars[t] * eps_fn(x_t, t)) / sch.sqrt_alpha_bars[t])
         x_t = traj[t]
-        x0_hat = (x_t - sch.sqrt_one_minus_alpha_bars[t] * eps_fn(x_t, t)) / sch.sqrt_alpha_bars[t]
         out["t"].append(int(t))
         out["jerk_x_t"].append(jitter(_dirs(model, x_t).numpy(), sk)["jerk"])
         out["jerk_x0_hat"].append(jitter(_dirs(model, x0_hat).numpy(), sk)["jerk"])
@@ -102,7 +107,7 @@ def jitter_along_chain(model, ds, ts=DEFAULT_TS, n: int = 32, strategy: str = "s
 
 
 @torch.no_grad()
-def jitter_injected(model, ds, quiet_below=(0, 5, 10, 25, 50, 100), n: int = 32, guidance=None,
+def jitter_injected(model, ds, quiet_below=(0, 5, 10, 25, 50, 100), n: int = 32, guidance: float | None = None,
                     seed: int = 0) -> dict:
     """Final jerk when the per-frame noise z is switched off for every step t <= ``q``.
 
@@ -111,7 +116,7 @@ def jitter_injected(model, ds, quiet_below=(0, 5, 10, 25, 50, 100), n: int = 32,
     """
     model.eval()
     _, seed_poses, kw = _inputs(model, ds, n)
-    ctx = model.context(seed_poses, **kw)
+    ctx = model.context(model.normalize(seed_poses), **kw)
     eps_fn = model.guided_eps_fn(ctx, model.cfg.guidance if guidance is None else guidance)
     sch = model.schedule
     T = sch.num_steps
@@ -125,5 +130,5 @@ def jitter_injected(model, ds, quiet_below=(0, 5, 10, 25, 50, 100), n: int = 32,
             z = naive.sample(shape, t, generator=g) if t > 1 else None   # same draws in every run
             x = p_sample(sch, x, t, eps_fn(x, t), z if t > q else None)
         out["quiet_below"].append(int(q))
-        out["jerk"].append(jitter(_dirs(model, x).numpy(), model.cfg.skeleton)["jerk"])
+        out["jerk"].append(jitter(_dirs(model, model.denormalize(x)).numpy(), model.cfg.skeleton)["jerk"])
     return out

@@ -12,9 +12,14 @@ standard deviation (the buffer ``pose_scale``; ones otherwise), so the diffusion
 unit-variance data. ``loss`` and ``sample`` take and return mean-subtracted poses and do the
 scaling inside; :meth:`to_directions` adds the mean back. Both buffers are in the state dict, so a
 checkpoint carries them and ``.to()`` moves them.
+
+How to sample (sampler, stabilizer strategy, guidance, ...) is a
+:class:`~diffgesture_lite.sampling.SamplingConfig`.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
 
 import torch
 import torch.nn.functional as F
@@ -25,16 +30,14 @@ from .context import SpeakerEncoder, TextEncoder
 from .denoiser import build_denoiser
 from .diffusion import VarianceSchedule, ddim_sample, ddpm_sample, extract, q_sample
 from .encoder import WavEncoder
+from .sampling import SAMPLERS, SamplingConfig, check_guidance
 from .skeleton import normalize_dirs
-from .stabilizer import NoiseStrategy, make_strategy
 
-__all__ = ["DiffGesture", "SAMPLERS"]
-
-SAMPLERS = ("ddpm", "ddim")
+__all__ = ["DiffGesture", "SAMPLERS"]  # SAMPLERS: re-exported from .sampling
 
 
 class DiffGesture(nn.Module):
-    """The whole model of the paper. ``loss(batch)`` for training, ``sample(...)`` for inference."""
+    """The whole model of the paper. ``loss(batch)`` for training, ``sample(batch)`` for inference."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
@@ -123,15 +126,24 @@ class DiffGesture(nn.Module):
         return self.schedule.betas[t] if self.cfg.time_embedding == "beta" else t.float()
 
     def predict(self, x_t: torch.Tensor, t: torch.Tensor, context: torch.Tensor):
-        """(eps_hat, x0_hat) from one denoiser call, whichever of the two it predicts. t: (B,) long.
+        """(eps_hat, x0_hat) from one denoiser call, whichever of the three it predicts. t: (B,) long.
 
-        x0_hat = (x_t - sqrt(1 - alphabar_t) eps_hat) / sqrt(alphabar_t), and the inverse.
+        With s = sqrt(alphabar_t) and s1 = sqrt(1 - alphabar_t), x_t = s x0 + s1 eps, so
+
+            eps -> x0_hat = (x_t - s1 eps_hat) / s        (the paper: errors x s1/s, 12x at t = T)
+            x0  -> eps_hat = (x_t - s x0_hat) / s1
+            v   -> x0_hat = s x_t - s1 v_hat,  eps_hat = s1 x_t + s v_hat
+
+        where v = s eps - s1 x0 (Salimans & Ho 2022): near t = 0 the x0 estimate is x_t plus a
+        small correction (as with eps), near t = T it is the network's own output (as with x0).
         """
         out = self.denoiser(x_t, self.time_input(t), context)                  # (B, N, C)
         s = extract(self.schedule.sqrt_alpha_bars, t, x_t.shape)                # sqrt(alphabar_t)
         s1 = extract(self.schedule.sqrt_one_minus_alpha_bars, t, x_t.shape)     # sqrt(1 - alphabar_t)
         if self.cfg.prediction == "x0":
             return (x_t - s * out) / s1, out
+        if self.cfg.prediction == "v":
+            return s1 * x_t + s * out, s * x_t - s1 * out
         return out, (x_t - s1 * out) / s
 
     def eps(self, x_t: torch.Tensor, t: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
@@ -149,7 +161,8 @@ class DiffGesture(nn.Module):
         batch: ``poses`` (B, N, C) mean-subtracted directions, and ``audio`` (B, 36267),
         ``words`` (B, N), ``speaker`` (B,) as the config needs. The paper's loss is the epsilon
         MSE ``|eps - eps_hat|^2``; with ``prediction="x0"`` it is ``|x0 - x0_hat|^2`` instead
-        (the epsilon loss weighted by the signal-to-noise ratio). ``velocity_loss`` and
+        (the epsilon loss weighted by the signal-to-noise ratio), with ``"v"`` it is
+        ``|v - v_hat|^2`` (the epsilon loss weighted by 1 / alphabar_t). ``velocity_loss`` and
         ``acceleration_loss`` add the same error on the first and second frame differences of
         x0_hat; under epsilon prediction those terms are weighted by alphabar_t, so that the
         large t where x0_hat is mostly noise cannot dominate. ``t_per_clip`` draws that many t
@@ -175,6 +188,10 @@ class DiffGesture(nn.Module):
         eps_hat, x0_hat = self.predict(x_t, t, ctx)
         if cfg.prediction == "x0":
             loss, w = F.mse_loss(x0_hat, x0), None
+        elif cfg.prediction == "v":   # |v - v_hat|^2 with v = s eps - s1 x0 and v_hat = (s x_t - x0_hat) / s1
+            s = extract(self.schedule.sqrt_alpha_bars, t, x0.shape)
+            s1 = extract(self.schedule.sqrt_one_minus_alpha_bars, t, x0.shape)
+            loss, w = F.mse_loss((s * x_t - x0_hat) / s1, s * noise - s1 * x0), None
         else:
             loss, w = F.mse_loss(eps_hat, noise), extract(self.schedule.alpha_bars, t, x0.shape)
         for weight, order in ((cfg.velocity_loss, 1), (cfg.acceleration_loss, 2)):
@@ -189,8 +206,7 @@ class DiffGesture(nn.Module):
 
     def guided_eps_fn(self, context: torch.Tensor, guidance: float):
         """eps(x, t) with classifier-free guidance, conditional and unconditional in one batch."""
-        if guidance < 0:
-            raise ValueError(f"guidance scale must be >= 0, got {guidance}")
+        guidance = check_guidance(guidance)
         B = context.shape[0]
         null = self.null(B).to(context.dtype)
         both = torch.cat([context, null], 0)  # (2B, N, ctx_dim), built once
@@ -207,42 +223,79 @@ class DiffGesture(nn.Module):
 
         return eps_fn
 
-    @torch.no_grad()
-    def sample(self, seed_poses: torch.Tensor, audio=None, words=None, speaker=None,
-               noise: str | NoiseStrategy = "smooth", t0: int | None = None, schedule: str = "quadratic",
-               guidance: float | None = None, sampler: str = "ddpm", steps: int = 50, eta: float = 0.0,
-               generator: torch.Generator | None = None, x_T: torch.Tensor | None = None,
-               unconditional: bool = False, return_trajectory: bool = False):
-        """Generate (B, N, C) mean-subtracted direction vectors (:meth:`to_directions` adds the mean).
+    def batch_context(self, batch: Mapping) -> torch.Tensor:
+        """Per-frame context (B, N, ctx_dim) of a batch dict, the kind :meth:`loss` takes.
 
-        seed_poses (B, n_pre, C); audio (B, 36267) / words (B, N) / speaker (B,) as the config
-        needs. ``noise`` is a strategy or its name (with ``t0``, default the authors' 25 or T if
-        smaller, and ``schedule``), ``guidance``
-        the CFG scale (default: the config's 1.15), ``sampler`` ``"ddpm"`` (all T steps) or
-        ``"ddim"`` (``steps`` steps, ``eta``). ``unconditional`` samples from the null context
-        alone (a control). The model runs in eval mode during sampling. ``x_T`` (B, N, C) and
-        the trajectory (T+1, B, N, C) live in the diffusion space; the trajectory is returned
-        scaled back like the sample (mean-subtracted poses).
+        ``poses`` (B, n_pre..N, C): its first ``n_pre_poses`` frames are the seed poses; ``audio``
+        (B, 36267), ``words`` (B, N) and ``speaker`` (B,) as the config needs them (the
+        modalities the config does not use are ignored, so a call site can pass them all).
         """
-        if sampler not in SAMPLERS:
-            raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
-        guidance = self.cfg.guidance if guidance is None else float(guidance)
-        if guidance < 0:
-            raise ValueError(f"guidance scale must be >= 0, got {guidance}")
+        if not isinstance(batch, Mapping) or "poses" not in batch:
+            raise ValueError("a batch is a dict with 'poses' (B, n_pre..N, C) and the context "
+                             f"modalities ('audio', 'words', 'speaker'), got {type(batch).__name__}")
+        seed_poses = batch["poses"][:, : self.cfg.n_pre_poses]
+        return self.context(seed_poses, batch.get("audio"), batch.get("words"), batch.get("speaker"))
+
+    def _normalized_seed(self, batch):
+        """The batch with its seed poses checked and moved to the diffusion space (sample's input)."""
+        cfg = self.cfg
+        poses = batch.get("poses") if isinstance(batch, Mapping) else None
+        if poses is None:
+            return batch  # batch_context says what a batch must hold
+        if poses.ndim != 3 or poses.shape[1] < cfg.n_pre_poses or poses.shape[-1] != cfg.pose_dim:
+            raise ValueError(f"seed_poses must have shape (B, {cfg.n_pre_poses}, {cfg.pose_dim}) (or a batch's "
+                             f"poses (B, >= {cfg.n_pre_poses}, {cfg.pose_dim})), got {tuple(poses.shape)}")
+        return dict(batch, poses=self.normalize(poses[:, : cfg.n_pre_poses]))
+
+    def resolve_sampling(self, sampling: SamplingConfig | None = None, **overrides) -> SamplingConfig:
+        """``sampling`` with ``overrides``, validated for this model (t0 and DDIM steps within its
+        T, ``None`` guidance = the config's scale); see :class:`~diffgesture_lite.sampling.SamplingConfig`."""
+        return SamplingConfig.build(sampling, **overrides).resolve(self.schedule.num_steps, self.cfg.guidance)
+
+    @torch.no_grad()
+    def sample(self, seed_poses: torch.Tensor | None = None, audio=None, words=None, speaker=None, *,
+               batch: Mapping | None = None, sampling: SamplingConfig | None = None, generator: torch.Generator | None = None,
+               x_T: torch.Tensor | None = None, unconditional: bool = False, return_trajectory: bool = False,
+               **overrides):
+        """Generate (B, N, C) mean-subtracted direction vectors.
+
+        The context is either ``seed_poses`` (B, n_pre, C) with ``audio`` (B, 36267), ``words``
+        (B, N), ``speaker`` (B,) as the config needs, or ``batch``, a dict as :meth:`loss` takes
+        it (``poses`` whose first ``n_pre_poses`` frames seed the clip, and the modalities).
+
+        How to sample is a :class:`~diffgesture_lite.sampling.SamplingConfig` (``sampling``, whose
+        fields may also be given as keywords: ``strategy``, ``ramp``, ``t0``, ``guidance``,
+        ``sampler``, ``ddim_steps``, ``eta``, ``seed``). The defaults are the paper's sampler, the
+        same for this method, the command line and the explorer: DDPM over all T steps, smooth
+        sampling (the authors' quadratic ramp, t0 = min(25, T)), the config's guidance (1.15).
+        ``generator`` overrides ``seed``. ``unconditional`` samples from the null context alone
+        (a control). The model runs in eval mode during sampling. With ``return_trajectory``
+        returns ``(x_0, trajectory)`` as :func:`~diffgesture_lite.diffusion.ddpm_sample` does.
+        ``x_T`` (B, N, C) lives in the model's diffusion space (see ``normalize``); the sample
+        and the trajectory come back scaled to mean-subtracted poses.
+        """
+        if batch is None:
+            if seed_poses is None:
+                raise ValueError("sample needs seed_poses (B, n_pre, C) (with the modalities) or batch=")
+            batch = {"poses": seed_poses, "audio": audio, "words": words, "speaker": speaker}
+        elif any(v is not None for v in (seed_poses, audio, words, speaker)):
+            raise ValueError("give the context either as batch= or as seed_poses with audio/words/speaker, "
+                             "not both")
+        s = self.resolve_sampling(sampling, **overrides)
         T = self.schedule.num_steps
-        strategy = make_strategy(noise, t0=min(25, T) if t0 is None else t0, schedule=schedule, num_steps=T)
         was_training = self.training
         self.eval()
         try:
-            ctx = self.context(self.normalize(seed_poses), audio, words, speaker)
-            eps_fn = self.guided_eps_fn(ctx, 0.0 if unconditional else guidance)
-            shape = (seed_poses.shape[0], self.cfg.n_poses, self.cfg.pose_dim)
-            kw = dict(noise=strategy, generator=generator, device=seed_poses.device, x_T=x_T,
-                      return_trajectory=return_trajectory)
-            if sampler == "ddpm":
+            ctx = self.batch_context(self._normalized_seed(batch))
+            eps_fn = self.guided_eps_fn(ctx, 0.0 if unconditional else s.guidance)
+            shape = (ctx.shape[0], self.cfg.n_poses, self.cfg.pose_dim)
+            device = ctx.device
+            kw = dict(strategy=s.make_strategy(T), generator=generator if generator is not None else
+                      s.generator(device), device=device, x_T=x_T, return_trajectory=return_trajectory)
+            if s.sampler == "ddpm":
                 out = ddpm_sample(eps_fn, self.schedule, shape, **kw)
             else:
-                out = ddim_sample(eps_fn, self.schedule, shape, steps=steps, eta=eta, **kw)
+                out = ddim_sample(eps_fn, self.schedule, shape, steps=s.ddim_steps, eta=s.eta, **kw)
             # back from the diffusion space to mean-subtracted poses (the trajectory too)
             if return_trajectory:
                 return self.denormalize(out[0]), self.denormalize(out[1])

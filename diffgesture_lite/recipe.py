@@ -9,7 +9,7 @@ against the ground truth's, and the wall time of training.
 
     python -m benchmarks.recipe [--steps 2000] [--only paper course ...]
 
-Results go to ``benchmarks/results/recipe.json``; a variant already there with the same budget
+Results go to the package's ``diffgesture_lite/results/recipe.json`` (read by notebook 09); a variant already there with the same budget
 and seed is not repeated (the script can be resumed).
 """
 
@@ -27,12 +27,14 @@ from .data import SyntheticCoSpeech
 from .evaluate import make_scorer, sample_split
 from .metrics import load_feature_extractor
 from .model import DiffGesture
+from .resources import results_path
+from .sampling import SamplingConfig
 from .train import RECIPES, train
 
 __all__ = ["VARIANTS", "RESULTS", "EVAL_SAMPLING", "variant", "run_one", "load_results", "main"]
 
-RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "recipe.json"
-EVAL_SAMPLING = dict(sampler="ddpm", noise="smooth", t0=25, schedule="quadratic", guidance=1.15)
+RESULTS = results_path("recipe.json")
+EVAL_SAMPLING = SamplingConfig()   # the defaults: DDPM-500, smooth (quadratic, t0 = 25), guidance 1.15
 TRAIN_TALKS = {"paper": 48, "course": 192}
 
 # name -> (model-config overrides on tiny_paper, training settings on the paper's, training talks)
@@ -53,6 +55,7 @@ VARIANTS: dict[str, tuple[dict, dict, int]] = {
     "course": (dict(COURSE_RECIPE), dict(RECIPES["course"]), 192),
     "course -standardize": (dict(COURSE_RECIPE, standardize=False), dict(RECIPES["course"]), 192),
     "course -velocity loss": (dict(COURSE_RECIPE, velocity_loss=0.0), dict(RECIPES["course"]), 192),
+    "course with v-prediction": (dict(COURSE_RECIPE, prediction="v"), dict(RECIPES["course"]), 192),
     "course -acceleration loss": (dict(COURSE_RECIPE, acceleration_loss=0.0), dict(RECIPES["course"]), 192),
     "course +EMA 0.995": (dict(COURSE_RECIPE), dict(RECIPES["course"], ema_decay=0.995), 192),
     "course -augmentation": (dict(COURSE_RECIPE), dict(RECIPES["course"], augment=False), 192),
@@ -73,7 +76,7 @@ def _score_pair(model, test, score, seed: int) -> dict:
     other = torch.roll(test.audio, len(test) // 2, 0)
     for key, audio in (("own", None), ("other", other)):
         t = time.perf_counter()
-        poses = sample_split(model, test, audio=audio, seed=seed, **EVAL_SAMPLING)
+        poses = sample_split(model, test, audio=audio, sampling=EVAL_SAMPLING.replace(seed=seed))
         out[key] = score(poses, time.perf_counter() - t)
     return out
 
@@ -97,7 +100,8 @@ def run_one(name: str, steps: int, seed: int, data: dict, ae, test_talks: int = 
             "ground_truth": gt, "own": m["own"], "other": m["other"],
             "jerk_ratio": m["own"]["jerk"] / gt["jerk"], "acceleration_ratio": m["own"]["acceleration"] / gt["acceleration"],
             "fgd_ratio_own_other": m["own"]["FGD"] / m["other"]["FGD"], "bc_margin": m["own"]["BC"] - m["other"]["BC"],
-            "test_windows": len(test), "sampler": EVAL_SAMPLING, "torch": torch.__version__,
+            "test_windows": len(test), "sampler": EVAL_SAMPLING.resolve(500, cfg.guidance).describe(500),
+            "torch": torch.__version__,
             "threads": torch.get_num_threads()}
 
 

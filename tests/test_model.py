@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from diffgesture_lite import DiffGesture, ModelConfig, preset
+from diffgesture_lite.config import context_flags
 from diffgesture_lite.denoiser import build_denoiser, denoiser_input, time_embedding
 from diffgesture_lite.diffusion import ddim_sample
 
@@ -33,12 +34,15 @@ def test_paper_model_sizes(name, n_params, dim_input, hidden):
 
 def test_tiny_size():
     with torch.device("meta"):
-        assert DiffGesture(preset("tiny")).n_parameters() == 280_951
+        assert DiffGesture(preset("tiny_paper")).n_parameters() == 280_951
+        # the course's tiny model adds the sinusoidal time MLP (64*64+64 + 64*32+32) and a wider
+        # input projection (32 time channels instead of 3: 29 * 64)
+        assert DiffGesture(preset("tiny")).n_parameters() == 280_951 + 4160 + 2080 + 29 * 64
 
 
 @pytest.mark.parametrize("a, t, s", list(itertools.product([False, True], repeat=3)))
 def test_context_combinations(a, t, s, small_split):
-    cfg = preset("tiny", use_audio=a, use_text=t, use_speaker=s, depth=2)
+    cfg = preset("tiny_paper", use_audio=a, use_text=t, use_speaker=s, depth=2)
     assert cfg.dim_input == 27 + 3 + 27 + 1 + 32 * a + 32 * t + 16 * s
     assert cfg.context_code == f"{int(a)}{int(t)}{int(s)}"
     torch.manual_seed(0)
@@ -54,7 +58,7 @@ def test_context_combinations(a, t, s, small_split):
 
 
 def test_missing_modality_raises(small_split):
-    model = DiffGesture(preset("tiny", use_text=True, depth=2))
+    model = DiffGesture(preset("tiny_paper", use_text=True, depth=2))
     batch = small_split.batch(torch.arange(2))
     with pytest.raises(ValueError, match="words"):
         model.context(batch["poses"][:, :4], batch["audio"])
@@ -79,7 +83,7 @@ def test_time_embedding_and_denoiser_input():
 
 @pytest.mark.parametrize("backbone", ["transformer", "gru", "conv"])
 def test_backbones_same_interface(backbone):
-    cfg = preset("tiny", backbone=backbone, hidden=32, depth=2, gru_layers=1)
+    cfg = preset("tiny_paper", backbone=backbone, hidden=32, depth=2, gru_layers=1)
     torch.manual_seed(0)
     net = build_denoiser(cfg).eval()
     g = torch.Generator().manual_seed(0)
@@ -96,9 +100,9 @@ def test_backbones_same_interface(backbone):
 
 def test_head_negative_slope_one_is_linear():
     torch.manual_seed(0)
-    default = DiffGesture(preset("tiny"))
+    default = DiffGesture(preset("tiny_paper"))
     torch.manual_seed(0)
-    authors = DiffGesture(preset("tiny", head_negative_slope=1.0))
+    authors = DiffGesture(preset("tiny_paper", head_negative_slope=1.0))
     assert authors.n_parameters() == default.n_parameters()
     assert authors.denoiser.head[1].negative_slope == 1.0
     assert default.denoiser.head[1].negative_slope == 0.01
@@ -132,8 +136,8 @@ def test_config_json_round_trip(name, tmp_path):
 
 
 def test_preset_overrides_do_not_leak():
-    cfg = preset("tiny", hidden=32)
-    assert cfg.hidden == 32 and preset("tiny").hidden == 64
+    cfg = preset("tiny_paper", hidden=32)
+    assert cfg.hidden == 32 and preset("tiny_paper").hidden == 64
     assert isinstance(preset("ted_gesture"), ModelConfig)
 
 
@@ -141,7 +145,7 @@ def test_unknown_preset_and_fields():
     with pytest.raises(ValueError, match="preset"):
         preset("huge")
     with pytest.raises(ValueError, match="unknown"):
-        ModelConfig.from_dict({**preset("tiny").to_dict(), "colour": "red"})
+        ModelConfig.from_dict({**preset("tiny_paper").to_dict(), "colour": "red"})
 
 
 @pytest.mark.parametrize("change, match", [
@@ -159,7 +163,7 @@ def test_unknown_preset_and_fields():
 ])
 def test_bad_config_raises(change, match):
     with pytest.raises(ValueError, match=match):
-        preset("tiny", **change)
+        preset("tiny_paper", **change)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -178,17 +182,17 @@ def test_seed_channel(tiny50):
 @pytest.mark.parametrize("shape", [(2, 3, 27), (2, 4, 26), (4, 27)])
 def test_seed_poses_wrong_shape_raises(tiny50, shape):
     with pytest.raises(ValueError, match="seed_poses"):
-        tiny50.sample(torch.zeros(shape), torch.zeros(2, 36267), sampler="ddim", steps=2)
+        tiny50.sample(torch.zeros(shape), torch.zeros(2, 36267), sampler="ddim", ddim_steps=2)
 
 
 def test_sample_argument_checks(tiny50):
     seed, audio = torch.zeros(1, 4, 27), torch.zeros(1, 36267)
     with pytest.raises(ValueError, match="guidance"):
-        tiny50.sample(seed, audio, guidance=-1.0, sampler="ddim", steps=2)
+        tiny50.sample(seed, audio, guidance=-1.0, sampler="ddim", ddim_steps=2)
     with pytest.raises(ValueError, match="sampler"):
         tiny50.sample(seed, audio, sampler="euler")
     with pytest.raises(ValueError, match="audio"):
-        tiny50.sample(seed, None, sampler="ddim", steps=2)
+        tiny50.sample(seed, None, sampler="ddim", ddim_steps=2)
     with pytest.raises(ValueError, match="poses"):
         tiny50.loss({"poses": torch.zeros(1, 34, 26), "audio": audio})
 
@@ -196,7 +200,7 @@ def test_sample_argument_checks(tiny50):
 def test_sample_restores_training_mode(tiny50):
     tiny50.train()
     try:
-        out = tiny50.sample(torch.zeros(1, 4, 27), torch.zeros(1, 36267), sampler="ddim", steps=3,
+        out = tiny50.sample(torch.zeros(1, 4, 27), torch.zeros(1, 36267), sampler="ddim", ddim_steps=3,
                             generator=torch.Generator().manual_seed(0))
         assert out.shape == (1, 34, 27) and torch.isfinite(out).all()
         assert tiny50.training
@@ -216,7 +220,7 @@ def test_overfit_one_batch(small_split):
     is not needed to memorise one batch). Measured: 1.07 -> 0.29 (ratio 0.27) for two seeds.
     """
     torch.manual_seed(0)
-    model = DiffGesture(preset("tiny", depth=2, use_audio=False))
+    model = DiffGesture(preset("tiny_paper", depth=2, use_audio=False))
     batch = small_split.batch(torch.arange(8))
 
     def fixed_loss():  # the same t, noise and null-context draws every time
@@ -249,16 +253,20 @@ def cfg_inputs(small_split):
 
 
 def _manual_sample(model, seed_poses, audio, guidance, seed):
-    """DDIM (eta 0, 10 steps) with eps = e_u + s (e_c - e_u) from two separate forwards."""
+    """DDIM (eta 0, 10 steps) with eps = e_u + s (e_c - e_u) from two separate forwards.
+
+    ``model.eps`` is the model's eps (converted from its x0 prediction for the course's tiny
+    model); the pose scale is 1 for an untrained model, so no (de)normalisation is needed."""
+    assert torch.equal(model.pose_scale, torch.ones_like(model.pose_scale))
     with torch.no_grad():
         ctx = model.context(seed_poses, audio)
         null = model.null(len(ctx))
-        betas = model.schedule.betas
         B = len(ctx)
 
         def eps_fn(x, t):
-            e_c = model.denoiser(x, betas[t].expand(B), ctx)
-            e_u = model.denoiser(x, betas[t].expand(B), null)
+            tt = torch.full((B,), t)
+            e_c = model.eps(x, tt, ctx)
+            e_u = model.eps(x, tt, null)
             return e_u + guidance * (e_c - e_u)
 
         return ddim_sample(eps_fn, model.schedule, (B, 34, 27), steps=10, eta=0.0,
@@ -268,7 +276,7 @@ def _manual_sample(model, seed_poses, audio, guidance, seed):
 @pytest.mark.parametrize("guidance", [0.0, 1.0, 1.15, 2.0])
 def test_guidance_matches_manual_mix(tiny50, cfg_inputs, guidance):
     seed_poses, audio = cfg_inputs
-    got = tiny50.sample(seed_poses, audio, guidance=guidance, sampler="ddim", steps=10, eta=0.0,
+    got = tiny50.sample(seed_poses, audio, guidance=guidance, sampler="ddim", ddim_steps=10, eta=0.0,
                         generator=torch.Generator().manual_seed(7))
     want = _manual_sample(tiny50, seed_poses, audio, guidance, seed=7)
     torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
@@ -278,7 +286,7 @@ def test_guidance_endpoints(tiny50, cfg_inputs):
     seed_poses, audio = cfg_inputs
 
     def run(**kw):
-        return tiny50.sample(seed_poses, audio, sampler="ddim", steps=10, eta=0.0,
+        return tiny50.sample(seed_poses, audio, sampler="ddim", ddim_steps=10, eta=0.0,
                              generator=torch.Generator().manual_seed(3), **kw)
 
     cond, uncond = run(guidance=1.0), run(guidance=0.0)
@@ -286,3 +294,19 @@ def test_guidance_endpoints(tiny50, cfg_inputs):
     assert (cond - uncond).abs().max() > 1e-3                   # and it differs from s = 1
     # the default scale is the config's 1.15, between and beyond the two endpoints
     torch.testing.assert_close(run(), run(guidance=1.15))
+
+
+# ----------------------------------------------------------------------------------------------
+# context codes (Table 2)
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("code", ["000", "001", "010", "100", "011", "101", "110", "111"])
+def test_context_flags_inverts_context_code(code):
+    assert preset("tiny_paper", **context_flags(code)).context_code == code
+
+
+@pytest.mark.parametrize("bad", ["10", "1a0", "1001", 100, ""])
+def test_context_flags_rejects_bad_codes(bad):
+    with pytest.raises(ValueError, match="three 0/1 digits"):
+        context_flags(bad)

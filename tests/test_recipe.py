@@ -17,7 +17,7 @@ from diffgesture_lite.train import _EMA, RECIPES, lr_factor, train
 
 def _model(name="tiny", **kw):
     torch.manual_seed(0)
-    return DiffGesture(preset(name, diffusion_steps=50, depth=2, **kw))
+    return DiffGesture(preset(name, **({"diffusion_steps": 50, "depth": 2} | kw)))
 
 
 def test_presets_keep_the_paper_recipe_and_tiny_takes_the_course_one():
@@ -31,7 +31,7 @@ def test_presets_keep_the_paper_recipe_and_tiny_takes_the_course_one():
 
 
 @pytest.mark.parametrize("change, match", [
-    ({"prediction": "v"}, "prediction"), ({"time_embedding": "learned"}, "time_embedding"),
+    ({"prediction": "score"}, "prediction"), ({"time_embedding": "learned"}, "time_embedding"),
     ({"velocity_loss": -1.0}, "velocity_loss"), ({"acceleration_loss": float("nan")}, "acceleration_loss"),
     ({"guidance": float("nan")}, "guidance"), ({"time_dim": 0}, "time_dim")])
 def test_bad_recipe_fields_raise(change, match):
@@ -51,7 +51,7 @@ def test_the_paper_time_input_barely_moves_at_small_t_and_the_sinusoidal_one_doe
     assert emb(t.float()).shape == (25, preset("tiny").time_dim)
 
 
-@pytest.mark.parametrize("prediction", ["eps", "x0"])
+@pytest.mark.parametrize("prediction", ["eps", "x0", "v"])
 def test_predict_returns_a_consistent_eps_x0_pair(prediction, small_split):
     m = _model(prediction=prediction).eval()
     b = small_split.batch(torch.arange(3))
@@ -82,7 +82,7 @@ def test_standardize_sets_the_scale_and_sample_returns_data_space(small_split):
     x_T = torch.randn(2, 34, 27, generator=torch.Generator().manual_seed(1))
     b = small_split.batch(torch.arange(2))
     with torch.no_grad():
-        out, traj = m.sample(b["poses"][:, :4], b["audio"], sampler="ddim", steps=5, x_T=x_T, return_trajectory=True)
+        out, traj = m.sample(b["poses"][:, :4], b["audio"], sampler="ddim", ddim_steps=5, x_T=x_T, return_trajectory=True)
     torch.testing.assert_close(traj[-1], m.denormalize(x_T))
     torch.testing.assert_close(traj[0], out)
     unit = m.to_directions(out).reshape(2, 34, 9, 3).norm(dim=-1)
@@ -95,15 +95,15 @@ def test_paper_models_keep_unit_scale(small_split):
     assert torch.equal(m.pose_scale, torch.ones(27))
 
 
-@pytest.mark.parametrize("prediction", ["eps", "x0"])
+@pytest.mark.parametrize("prediction", ["eps", "x0", "v"])
 def test_temporal_losses_add_exactly_their_term(prediction, small_split):
     b = small_split.batch(torch.arange(4))
-    base = _model(prediction=prediction)
-    vel = _model(prediction=prediction, velocity_loss=2.0)
+    base = _model(prediction=prediction, velocity_loss=0.0, acceleration_loss=0.0)
+    vel = _model(prediction=prediction, velocity_loss=2.0, acceleration_loss=0.0)
     vel.load_state_dict(base.state_dict())
     l0 = base.loss(b, generator=torch.Generator().manual_seed(5))
     l1 = vel.loss(b, generator=torch.Generator().manual_seed(5))
-    assert float(l1) > float(l0)
+    assert l1.item() > l0.item()
     # recompute the velocity term by hand with the same draws
     g = torch.Generator().manual_seed(5)
     x0 = base.normalize(b["poses"])
@@ -115,7 +115,7 @@ def test_temporal_losses_add_exactly_their_term(prediction, small_split):
     x_t = base.schedule.sqrt_alpha_bars[t][:, None, None] * x0 + base.schedule.sqrt_one_minus_alpha_bars[t][:, None, None] * noise
     _, x0_hat = base.predict(x_t, t, ctx)
     err = (x0_hat.diff(dim=1) - x0.diff(dim=1)) ** 2
-    w = 1.0 if prediction == "x0" else base.schedule.alpha_bars[t][:, None, None]
+    w = base.schedule.alpha_bars[t][:, None, None] if prediction == "eps" else 1.0
     torch.testing.assert_close(l1 - l0, 2.0 * (w * err).mean(), atol=1e-5, rtol=1e-4)
 
 
@@ -202,3 +202,21 @@ def test_error_by_t_obeys_the_eps_x0_identity(small_split):
         assert x == pytest.approx(e * float((1 - ab[t]) / ab[t]), rel=1e-3)
     with pytest.raises(ValueError, match="t must be"):
         error_by_t(m, small_split, ts=(0,), n=2)
+
+
+def test_v_loss_is_the_eps_loss_weighted_by_one_over_alphabar(small_split):
+    """|v - v_hat|^2 = |eps - eps_hat|^2 / alphabar_t for the same network output (per clip)."""
+    b = small_split.batch(torch.arange(1))
+    m = _model(prediction="v").eval()
+    x0 = m.normalize(b["poses"])
+    ctx = m.context(x0[:, :4], b["audio"])
+    for t in (1, 10, 50):
+        tt = torch.tensor([t])
+        noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(t))
+        s, s1 = m.schedule.sqrt_alpha_bars[t], m.schedule.sqrt_one_minus_alpha_bars[t]
+        x_t = s * x0 + s1 * noise
+        with torch.no_grad():
+            eps_hat, x0_hat = m.predict(x_t, tt, ctx)
+        v_hat, v = (s * x_t - x0_hat) / s1, s * noise - s1 * x0
+        torch.testing.assert_close(((v_hat - v) ** 2).mean(), ((eps_hat - noise) ** 2).mean() / s ** 2,
+                                   rtol=1e-3, atol=1e-6)
