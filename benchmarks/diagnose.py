@@ -1,6 +1,6 @@
 """Where a trained model's tremble comes from (see diffgesture_lite.diagnostics).
 
-    python -m benchmarks.diagnose [--model DIR] [--out benchmarks/results/diagnostics_NAME.json]
+    python -m benchmarks.diagnose [--model DIR] --name NAME   # -> diffgesture_lite/results/diagnostics_NAME.json
 
 Writes the per-t denoising errors (own audio and another talk's audio), the jerk of x_t and of
 the x0 estimate along one guided DDPM-500 chain (smooth noise), and the final jerk when the
@@ -12,21 +12,23 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 
 import torch
 
 from diffgesture_lite.checkpoint import load_model
 from diffgesture_lite.data import SyntheticCoSpeech
 from diffgesture_lite.diagnostics import error_by_t, jitter_along_chain, jitter_injected
+from diffgesture_lite.resources import results_path
 
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped model)")
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--name", required=True, help="results go to diffgesture_lite/results/diagnostics_NAME.json "
+                   "(notebook 09 reads paper_recipe and course_recipe)")
     p.add_argument("--n", type=int, default=64, help="test windows for the error curves")
     args = p.parse_args(argv)
+    out = results_path(f"diagnostics_{args.name}.json")
     t = time.perf_counter()
     model = load_model(args.model)
     test = SyntheticCoSpeech("test", model.cfg.skeleton, n_talks=4)
@@ -38,8 +40,8 @@ def main(argv=None) -> dict:
            "injected": jitter_injected(model, test, n=32),
            "seconds": None, "torch": torch.__version__}
     res["seconds"] = round(time.perf_counter() - t, 1)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(res, indent=2))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2))
     e, o = res["error_own_audio"], res["error_other_audio"]
     for i, tt in enumerate(e["t"]):
         print(f"t={tt:4d} eps {e['eps_mse'][i]:.4f} (other {o['eps_mse'][i]:.4f})  x0 {e['x0_mse'][i]:.5f} "

@@ -13,7 +13,7 @@ BC against the clip's own librosa onsets; a model that follows the audio has
 Material: ``python -m benchmarks.ood_speech --make`` writes the WAVs to
 ``benchmarks/ood_speech/`` (needs espeak-ng and sox; the files are committed, so the check
 itself needs neither). ``python -m benchmarks.ood_speech [--model DIR]`` writes
-``benchmarks/results/ood_speech.json``.
+``diffgesture_lite/results/ood_speech.json``.
 """
 
 from __future__ import annotations
@@ -29,9 +29,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from diffgesture_lite.resources import results_path
+
 HERE = Path(__file__).resolve().parent
 MATERIAL = HERE / "ood_speech"
-RESULTS = HERE / "results" / "ood_speech.json"
+RESULTS = results_path("ood_speech.json")  # shipped: notebook 09 reads it
 
 # written for this check
 TEXTS = [

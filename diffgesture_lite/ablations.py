@@ -39,6 +39,7 @@ __all__ = ["summarise", "TRAIN_TALKS", "METRICS", "CONTEXTS", "TABLE3_BACKBONES"
 RESULTS = results_path("ablations.json")
 EVAL_SAMPLING = SamplingConfig()   # the defaults: how the shipped model is evaluated
 TRAIN_TALKS = 192
+VAL_EVERY = 150
 METRICS = ("FGD", "BC", "Diversity", "acceleration", "jerk")
 CONTEXTS = ("000", "001", "010", "100", "011", "101", "110", "111")
 TABLE3_BACKBONES = tuple(b for b in BACKBONES if b != "transformer")  # against Table 2's "100"
@@ -68,7 +69,9 @@ def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) 
     cfg = config_for(context, backbone)
     torch.manual_seed(seed)
     model = DiffGesture(cfg)
-    hist = train(model, data["train"], data["val"], steps=steps, batch_size=32, seed=seed, val_every=steps,
+    # validation every VAL_EVERY steps: notebook 08 re-runs the first VAL_EVERY steps (inside the
+    # lr warm-up, so they do not depend on the run's length) and compares
+    hist = train(model, data["train"], data["val"], steps=steps, batch_size=32, seed=seed, val_every=VAL_EVERY,
                  progress=False, **RECIPES["course"])
     t = time.perf_counter()
     res = evaluate(model, data["test"], data["train48"], ae, controls=False,
@@ -77,6 +80,7 @@ def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) 
     return {"context": context, "backbone": backbone, "steps": steps, "seed": seed,
             "n_parameters": model.n_parameters(), "train_seconds": round(hist["seconds"], 1),
             "eval_seconds": round(time.perf_counter() - t, 1), "val_loss": hist["val_loss"][-1],
+            "val_curve": {"step": hist["val_step"], "loss": hist["val_loss"]},
             "metrics": row, "ground_truth": res["rows"]["ground truth"], "sampler": res["sampler"],
             "recipe": "course", "train_talks": TRAIN_TALKS, "torch": torch.__version__,
             "threads": torch.get_num_threads()}
