@@ -91,7 +91,7 @@ def make_material(out: Path = MATERIAL, seed: int = 0) -> list[Path]:
         "Speech made for `benchmarks/ood_speech.py` with espeak-ng and sox (`python -m benchmarks.ood_speech "
         "--make`); the texts are written for this check. One file per voice:\n\n"
         + "\n".join(f"- `{n}.wav`: espeak-ng voice `{v}`, {w} wpm, pitch {p}; sox `{' '.join(e) or '-'}`; "
-                    (f"white noise at {s:g} dB SNR" if s else "no added noise") for n, v, w, p, e, s in VOICES) + "\n")
+                    + (f"white noise at {s:g} dB SNR" if s else "no added noise") for n, v, w, p, e, s in VOICES) + "\n")
     return paths
 
 

@@ -5,7 +5,10 @@ Three timings, each a forward + backward at batch 32 in train mode:
 * the audio encoder (WavEncoder, Table 1) on the raw waveform (B, 36267);
 * the denoiser on a precomputed (detached) context (B, 34, ctx_dim) and noisy poses;
 * the whole training step as :func:`diffgesture_lite.train.train` takes it: ``model.loss``,
-  backward, gradient clipping and an Adam step.
+  backward, gradient clipping and an Adam step;
+* the same step as the course's recipe runs it (``RECIPES["course"]``: audio augmentation and 4
+  noise levels per clip), which projects the wall time of training the shipped model
+  (its ``model.json`` records the steps) against the 45-minute budget on 2 cores.
 
 FLOPs of one forward + backward come from ``torch.utils.flop_counter.FlopCounterMode``
 (matmuls, convolutions, attention); divided by the median step time they give the achieved
@@ -18,7 +21,9 @@ import torch
 import torch.nn.functional as F
 
 from diffgesture_lite import DiffGesture, SyntheticCoSpeech, preset
-from diffgesture_lite.train import make_optimizer
+from diffgesture_lite.augment import AudioAugment
+from diffgesture_lite.checkpoint import load_model
+from diffgesture_lite.train import RECIPES, make_optimizer
 
 from .flops import count_flops, matmul_gflops
 from .report import row
@@ -63,16 +68,32 @@ def run(opts: Options) -> dict:
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
 
+    aug, k = AudioAugment(), RECIPES["course"]["t_per_clip"]
+
+    def course_step():                                     # the course's recipe: augmentation, k t per clip
+        b = dict(batch, audio=aug(batch["audio"], generator=g))
+        loss = model.loss(b, generator=g, t_per_clip=k)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        opt.step()
+
     flops = {"encoder": count_flops(encoder_step), "denoiser": count_flops(denoiser_step),
              "train_step": count_flops(loss_fwd_bwd)}
-    times = time_interleaved({"encoder": encoder_step, "denoiser": denoiser_step, "train_step": train_step},
-                             repeats, warmup=2)
+    times = time_interleaved({"encoder": encoder_step, "denoiser": denoiser_step, "train_step": train_step,
+                              "course_step": course_step}, repeats, warmup=2)
     s = {k: stats(v) for k, v in times.items()}
     ceiling = matmul_gflops(repeats=opts.pick(20, 5))
     gflops = {k: flops[k]["total"] / s[k]["median"] / 1e9 for k in s}
     step = s["train_step"]["median"]
+    shipped_steps = int(load_model().meta["info"].get("steps", 0))
+    projected = shipped_steps * s["course_step"]["median"] / 60
     rows = [
         row("training step, batch 32 (loss + backward + clip + Adam)", 1 / step, "steps/s"),
+        row("course-recipe step, batch 32 (augmentation, 4 t per clip)", 1 / s["course_step"]["median"], "steps/s",
+            note=f"{s['course_step']['median'] / step:.2f}x a plain step"),
+        row(f"projected: training the shipped model ({shipped_steps:,d} course steps)", projected, "min",
+            target=("<=", 45.0), note="steps x median step time, no validation"),
         row("encoder fwd+bwd", s["encoder"]["median"] * 1e3, "ms",
             note=f"{100 * s['encoder']['median'] / step:.0f}% of a step"),
         row("denoiser fwd+bwd", s["denoiser"]["median"] * 1e3, "ms",
@@ -87,7 +108,8 @@ def run(opts: Options) -> dict:
         "settings": {"preset": "tiny", "batch": BATCH, "repeats": repeats, "threads": torch.get_num_threads(),
                      "n_parameters": model.n_parameters()},
         "measurements": {"seconds": s, "flops": flops, "gflops": gflops, "matmul": ceiling,
-                         "steps_per_second": 1 / step,
+                         "steps_per_second": 1 / step, "course_steps_per_second": 1 / s["course_step"]["median"],
+                         "projected_shipped_training_minutes": projected,
                          "fraction_of_step": {k: s[k]["median"] / step for k in ("encoder", "denoiser")}},
         "rows": rows,
     }

@@ -8,6 +8,7 @@ Diversity with each window's own audio and with another talk's audio, jerk and a
 against the ground truth's, and the wall time of training.
 
     python -m benchmarks.recipe [--steps 2000] [--only paper course ...]
+    python -m benchmarks.recipe --table --readme README.md      # the README's table, from the results
 
 Results go to the package's ``diffgesture_lite/results/recipe.json`` (read by notebook 09); a variant already there with the same budget
 and seed is not repeated (the script can be resumed).
@@ -24,14 +25,14 @@ import torch
 
 from .config import COURSE_RECIPE, preset
 from .data import SyntheticCoSpeech
-from .evaluate import make_scorer, sample_split
+from .evaluate import make_scorer, sample_split, write_between_markers
 from .metrics import load_feature_extractor
 from .model import DiffGesture
 from .resources import results_path
 from .sampling import SamplingConfig
 from .train import RECIPES, train
 
-__all__ = ["VARIANTS", "RESULTS", "EVAL_SAMPLING", "variant", "run_one", "load_results", "main"]
+__all__ = ["VARIANTS", "RESULTS", "EVAL_SAMPLING", "variant", "run_one", "load_results", "results_table", "main"]
 
 RESULTS = results_path("recipe.json")
 EVAL_SAMPLING = SamplingConfig()   # the defaults: DDPM-500, smooth (quadratic, t0 = 25), guidance 1.15
@@ -105,6 +106,18 @@ def run_one(name: str, steps: int, seed: int, data: dict, ae, test_talks: int = 
             "threads": torch.get_num_threads()}
 
 
+def results_table(results: dict) -> str:
+    """The variants that ran, in the order of :data:`VARIANTS`, as a Markdown table."""
+    lines = ["| variant | jerk / truth | acceleration / truth | FGD | FGD own / other audio | BC own - other | "
+             "train s |", "|---|---|---|---|---|---|---|"]
+    for name in VARIANTS:
+        if name in results:
+            r = results[name]
+            lines.append(f"| {name} | {r['jerk_ratio']:.1f}x | {r['acceleration_ratio']:.1f}x | {r['own']['FGD']:.2f} | "
+                         f"{r['fgd_ratio_own_other']:.2f} | {r['bc_margin']:+.3f} | {r['train_seconds']:.0f} |")
+    return "\n".join(lines)
+
+
 def load_results(path: str | Path | None = None) -> dict:
     """The committed recipe results, keyed by variant name."""
     path = Path(path) if path is not None else RESULTS
@@ -120,7 +133,16 @@ def main(argv=None) -> dict:
     p.add_argument("--only", nargs="*", default=None, help=f"variants to run (default: all): {list(VARIANTS)}")
     p.add_argument("--test-talks", type=int, default=5, help="test talks to sample (21 windows each)")
     p.add_argument("--out", type=Path, default=RESULTS)
+    p.add_argument("--readme", default=None, help="README to update between <!-- recipe --> markers")
+    p.add_argument("--table", action="store_true", help="only rewrite the table from the results (no training)")
     args = p.parse_args(argv)
+    if args.table:
+        results = load_results(args.out)
+        text = results_table(results)
+        print(text)
+        if args.readme:
+            write_between_markers(args.readme, "recipe", text)
+        return results
     todo = args.only or list(VARIANTS)
     for n in todo:
         variant(n)  # fail early on a bad name

@@ -1,7 +1,8 @@
 """The files the package ships, found as package data (``importlib.resources``).
 
 The trained tiny model (``assets/tiny_model/``: ``model.safetensors``, ``model.json``,
-``history.json``), the FGD pose auto-encoder (``assets/pose_ae.safetensors`` / ``.json``) and the
+``history.json``), the same network trained with the paper's recipe (``assets/tiny_paper_model/``,
+for the lessons of notebooks 05 and 09), the FGD pose auto-encoder (``assets/pose_ae.safetensors`` / ``.json``) and the
 committed results the course reads (``results/ablations.json``, ``results/eval_tiny.json``) live
 inside the package, so a wheel or a non-editable install carries them and ``diffgesture-lite
 demo`` runs from any directory. The repository's top-level ``assets/`` keeps what the course only
@@ -16,7 +17,8 @@ from __future__ import annotations
 from importlib.resources import files
 from pathlib import Path
 
-__all__ = ["package_path", "asset_path", "results_path", "DEFAULT_MODEL_PATH", "DEFAULT_AE_PATH"]
+__all__ = ["package_path", "asset_path", "results_path", "DEFAULT_MODEL_PATH", "DEFAULT_AE_PATH",
+           "PAPER_RECIPE_MODEL_PATH"]
 
 
 def package_path(*parts: str) -> Path:
@@ -36,3 +38,4 @@ def results_path(name: str) -> Path:
 
 DEFAULT_MODEL_PATH = asset_path("tiny_model")   # the shipped tiny model (a checkpoint folder)
 DEFAULT_AE_PATH = asset_path("pose_ae")         # the FGD auto-encoder (path stem of .safetensors/.json)
+PAPER_RECIPE_MODEL_PATH = asset_path("tiny_paper_model")  # the tiny network with the paper's recipe (notebook 05)

@@ -1,0 +1,97 @@
+"""The shipped model against its targets, from the committed results (no sampling here).
+
+    python -m benchmarks.targets [--readme README.md]
+
+Reads ``diffgesture_lite/results/eval_tiny.json`` (``python -m diffgesture_lite evaluate``),
+``diffgesture_lite/results/ood_speech.json`` (``python -m benchmarks.ood_speech``),
+``benchmarks/results/stabilizer_effect.json`` and ``train_speed.json`` (``python -m benchmarks``)
+and the size of the shipped files, and writes the table between ``<!-- targets:start -->`` and
+``<!-- targets:end -->`` in the README. A missed target says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from diffgesture_lite.evaluate import write_between_markers
+from diffgesture_lite.resources import DEFAULT_AE_PATH, DEFAULT_MODEL_PATH, results_path
+
+HERE = Path(__file__).resolve().parent
+
+
+def _load(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def rows() -> list[tuple[str, str, float | None, bool | None, str]]:
+    """(measure, target text, value, met, note) for every target."""
+    out = []
+
+    def add(measure, op, bound, value, note="", fmt="{:.2f}"):
+        met = None if value is None else (value <= bound if op == "<=" else value >= bound)
+        out.append((measure, f"{op} {bound:g}", value, met, note, fmt))
+
+    ev = _load(results_path("eval_tiny.json"))
+    if ev:
+        r = ev["rows"]
+        gt, me, other = r["ground truth"], r["DiffGesture (tiny)"], r["control: other window's audio"]
+        add("acceleration / ground truth's", "<=", 2, me["acceleration"] / gt["acceleration"],
+            f"{me['acceleration']:.2f} vs {gt['acceleration']:.2f}")
+        add("jerk / ground truth's", "<=", 2, me["jerk"] / gt["jerk"], f"{me['jerk']:.1f} vs {gt['jerk']:.1f}")
+        add("FGD", "<=", 7, me["FGD"])
+        add("FGD own audio / FGD other window's audio", "<=", 0.6, me["FGD"] / other["FGD"],
+            f"{me['FGD']:.3f} / {other['FGD']:.3f}")
+        add("BC own audio - BC other window's audio", ">=", 0.05, me["BC"] - other["BC"],
+            f"{me['BC']:.3f} - {other['BC']:.3f}", fmt="{:.3f}")
+        add("Diversity / ground truth's", ">=", 0.8, me["Diversity"] / gt["Diversity"])
+    ood = _load(results_path("ood_speech.json"))
+    if ood:
+        add("speech it never heard (espeak-ng + sox): BC own - BC other clip's audio", ">=", 0.05, ood["margin"],
+            f"{ood['bc_own']:.3f} - {ood['bc_other']:.3f}, se {ood['margin_se']:.3f}, "
+            f"{ood['clips_with_positive_margin']}/{ood['n_clips']} clips positive", fmt="{:.3f}")
+    st = _load(HERE / "results" / "stabilizer_effect.json")
+    if st:
+        m = st["measurements"]["metrics"]
+        ref = m["smooth"]
+        for key, label in (("ddim50", "DDIM-50 (eta 0)"), ("ddim50_eta1", "DDIM-50 (eta 1)")):
+            d = m[key]
+            add(f"{label} vs DDPM-500: FGD difference", "<=", 15, 100 * abs(d["FGD"] / ref["FGD"] - 1),
+                f"{d['FGD']:.3f} vs {ref['FGD']:.3f}", fmt="{:.1f}%")
+            add(f"{label} vs DDPM-500: jerk difference", "<=", 25, 100 * abs(d["jerk"] / ref["jerk"] - 1),
+                f"{d['jerk']:.1f} vs {ref['jerk']:.1f}", fmt="{:.1f}%")
+    ts = _load(HERE / "results" / "train_speed.json")
+    if ts and "projected_shipped_training_minutes" in ts.get("measurements", {}):
+        mins = ts["measurements"]["projected_shipped_training_minutes"]
+        add("wall time to train the shipped model, 2 cores (min)", "<=", 45, mins,
+            f"steps x the median course step ({ts['measurements']['course_steps_per_second']:.2f} steps/s)",
+            fmt="{:.1f}")
+    size = sum(f.stat().st_size for f in DEFAULT_MODEL_PATH.iterdir()) + sum(
+        DEFAULT_AE_PATH.with_suffix(s).stat().st_size for s in (".safetensors", ".json"))
+    add("shipped model + FGD auto-encoder (MB)", "<=", 5, size / 1e6)
+    return out
+
+
+def table() -> str:
+    lines = ["| measure | target | shipped model | met | note |", "|---|---|---|---|---|"]
+    for measure, target, value, met, note, fmt in rows():
+        shown = "—" if value is None else fmt.format(value)
+        status = "—" if met is None else ("met" if met else "**missed**")
+        lines.append(f"| {measure} | {target} | {shown} | {status} | {note} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> str:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--readme", default=None, help="README to update between <!-- targets --> markers")
+    args = p.parse_args(argv)
+    t = table()
+    print(t)
+    if args.readme:
+        write_between_markers(args.readme, "targets", t)
+    return t
+
+
+if __name__ == "__main__":
+    main()
