@@ -9,7 +9,7 @@ import torch
 
 from diffgesture_lite import DiffGesture, SyntheticCoSpeech, preset
 from diffgesture_lite.checkpoint import CheckpointError, load_model, save_model
-from diffgesture_lite.resources import DEFAULT_MODEL_PATH
+from diffgesture_lite.resources import DEFAULT_MODEL_PATH, PAPER_RECIPE_MODEL_PATH
 from diffgesture_lite.train import train, validation_loss
 
 PKG = Path(__file__).resolve().parents[1] / "diffgesture_lite"
@@ -115,4 +115,9 @@ def test_shipped_model_loads_small_and_matches_the_tiny_preset():
     assert DEFAULT_MODEL_PATH == shipped and (shipped / "model.safetensors").is_file()
     size = sum(f.stat().st_size for f in shipped.iterdir())
     assert size <= 5 * 2**20
-    assert m.n_parameters() == 280_951
+    assert m.n_parameters() == 289_047
+    # the paper-recipe model kept for notebooks 05 and 09: the same network with the paper's recipe
+    paper = load_model(PAPER_RECIPE_MODEL_PATH)
+    assert paper.cfg == preset("tiny_paper") and paper.n_parameters() == 280_951
+    torch.testing.assert_close(paper.mean_dir, m.mean_dir)
+    assert torch.equal(paper.pose_scale, torch.ones(27))

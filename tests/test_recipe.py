@@ -150,7 +150,7 @@ def test_ema_is_the_warmed_up_moving_average():
         d = min(0.9, (1 + k) / (10 + k))
         want = d * want + (1 - d) * net.weight.detach()
     torch.testing.assert_close(ema.shadow["weight"], want)
-    assert float((net.weight - ema.shadow["weight"]).abs().min()) > 1.0   # it lags the live weights
+    assert float((net.weight.detach() - ema.shadow["weight"]).abs().min()) > 1.0   # it lags the live weights
 
 
 def test_training_with_ema_ends_on_the_averaged_weights(small_split):
