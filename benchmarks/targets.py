@@ -16,7 +16,7 @@ import json
 from pathlib import Path
 
 from diffgesture_lite.evaluate import write_between_markers
-from diffgesture_lite.resources import DEFAULT_AE_PATH, DEFAULT_MODEL_PATH, results_path
+from diffgesture_lite.resources import DEFAULT_MODEL_PATH, results_path
 
 HERE = Path(__file__).resolve().parent
 
@@ -67,9 +67,10 @@ def rows() -> list[tuple[str, str, float | None, bool | None, str]]:
         add("wall time to train the shipped model, 2 cores (min)", "<=", 45, mins,
             f"steps x the median course step ({ts['measurements']['course_steps_per_second']:.2f} steps/s)",
             fmt="{:.1f}")
-    size = sum(f.stat().st_size for f in DEFAULT_MODEL_PATH.iterdir()) + sum(
-        DEFAULT_AE_PATH.with_suffix(s).stat().st_size for s in (".safetensors", ".json"))
-    add("shipped model + FGD auto-encoder (MB)", "<=", 5, size / 1e6)
+    assets = DEFAULT_MODEL_PATH.parent               # the package's assets/: both models and the FGD auto-encoder
+    size = sum(f.stat().st_size for f in assets.rglob("*") if f.is_file())
+    add("shipped files: the package's assets/ (MB)", "<=", 5, size / 1e6,
+        "the model, the paper-recipe model, the FGD auto-encoder")
     return out
 
 

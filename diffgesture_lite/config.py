@@ -12,6 +12,8 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
+from .clip import N_POSES, N_PRE_POSES
+
 __all__ = ["ModelConfig", "preset", "PRESETS", "BACKBONES", "PREDICTIONS", "TIME_EMBEDDINGS", "COURSE_RECIPE"]
 
 BACKBONES = ("transformer", "gru", "conv")
@@ -40,8 +42,8 @@ class ModelConfig:
     name: str = "custom"
     skeleton: str = "ted_gesture"
     pose_dim: int = 27
-    n_poses: int = 34
-    n_pre_poses: int = 4
+    n_poses: int = N_POSES         # the paper's clip (clip.py): 34 frames,
+    n_pre_poses: int = N_PRE_POSES  # 4 of them seed poses
     # context (Section C.1): any of the 8 audio / text / speaker combinations
     use_audio: bool = True
     use_text: bool = False

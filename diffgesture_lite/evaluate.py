@@ -101,7 +101,8 @@ def results_table(result: dict) -> str:
     """The result rows as a Markdown table."""
     lines = ["| | FGD ↓ | BC ↑ | Diversity ↑ | acceleration | jerk |", "|---|---|---|---|---|---|"]
     for name, r in result["rows"].items():
-        lines.append(f"| {name} | {r['FGD']:.3f} | {r['BC']:.3f} | {r['Diversity']:.3f} | "
+        fgd_shown = 0.0 if abs(r["FGD"]) < 5e-4 else r["FGD"]   # the ground truth's FGD is 0 up to float rounding
+        lines.append(f"| {name} | {fgd_shown:.3f} | {r['BC']:.3f} | {r['Diversity']:.3f} | "
                      f"{r['acceleration']:.2f} | {r['jerk']:.1f} |")
     return "\n".join(lines)
 

@@ -22,8 +22,9 @@ benchmarks all take a SamplingConfig (or its fields as keywords, validated throu
 
 The defaults are the paper's sampler, the one the shipped model is evaluated with: DDPM over
 all T = 500 steps, smooth sampling with the authors' quadratic ramp and t0 = 25, guidance 1.15,
-eta 0 (unused by DDPM). DDIM with eta 1 is the fast choice (``benchmarks/stabilizer_effect``:
-9x faster, FGD within 11 %); deterministic DDIM (eta 0) amplifies the tiny model's errors.
+eta 0 (unused by DDPM). DDIM-50 is the fast choice (``benchmarks/stabilizer_effect``: 10x faster,
+FGD within 3 % at eta 0 and 10 % at eta 1 with the shipped model; with the paper-recipe model
+deterministic DDIM amplified its errors at small t).
 
 A config is validated without a model at construction (names, types, finite non-negative
 numbers: NaN and infinities are rejected) and against a model by :meth:`SamplingConfig.resolve`
