@@ -27,6 +27,7 @@ COURSE = {
     "06_training_and_evaluation.ipynb": "training, checkpoints, FGD / BC / Diversity, the shipped model, long sequences",
     "07_sampling_explorer.ipynb": "a widget to explore strategy, t0, guidance, sampler, seed and audio",
     "08_ablations.ipynb": "Tables 2 and 3 of the supplementary at tiny scale",
+    "09_taming_the_tiny_model.ipynb": "beyond the paper: where the tremble comes from, the course's training recipe and its ablation",
 }
 
 _OPS = {"<": lambda v, b: v < b, "<=": lambda v, b: v <= b, ">": lambda v, b: v > b, ">=": lambda v, b: v >= b}
