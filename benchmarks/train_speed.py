@@ -84,7 +84,7 @@ def run(opts: Options) -> dict:
                               "course_step": course_step}, repeats, warmup=2)
     s = {k: stats(v) for k, v in times.items()}
     ceiling = matmul_gflops(repeats=opts.pick(20, 5))
-    gflops = {k: flops[k]["total"] / s[k]["median"] / 1e9 for k in s}
+    gflops = {k: flops[k]["total"] / s[k]["median"] / 1e9 for k in flops}
     step = s["train_step"]["median"]
     shipped_steps = int(load_model().meta["info"].get("steps", 0))
     projected = shipped_steps * s["course_step"]["median"] / 60
