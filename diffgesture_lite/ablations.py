@@ -28,7 +28,7 @@ from .data import SyntheticCoSpeech
 from .evaluate import evaluate
 from .metrics import load_feature_extractor
 from .model import DiffGesture
-from .resources import results_path
+from .resources import read_results, results_path
 from .sampling import SamplingConfig
 from .train import RECIPES, train
 
@@ -109,10 +109,7 @@ def runs(only=None) -> list[tuple[str, str]]:
 
 def load_results(path: str | Path | None = None) -> dict:
     """The committed ablation results, keyed by run name (e.g. ``"transformer-100"``)."""
-    path = Path(path) if path is not None else RESULTS
-    if not path.is_file():
-        raise FileNotFoundError(f"no ablation results at {path}: run `python -m benchmarks.ablations`")
-    return json.loads(path.read_text())
+    return read_results(RESULTS if path is None else path, "python -m benchmarks.ablations")
 
 
 def main(argv=None) -> dict:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import torch
 
-from .diffusion import p_sample
+from .diffusion import p_sample, q_sample
 from .metrics import jitter
 from .sampling import SamplingConfig
 from .stabilizer import make_strategy
@@ -61,9 +61,8 @@ def error_by_t(model, ds, ts=DEFAULT_TS, n: int = 128, seed: int = 0, audio=None
             raise ValueError(f"t must be in 1..{sch.num_steps}, got {t}")
         tt = torch.full((len(x0),), int(t), dtype=torch.long)
         noise = torch.randn(x0.shape, generator=g)
-        x_t = sch.sqrt_alpha_bars[t] * x0 + sch.sqrt_one_minus_alpha_bars[t] * noise
-        eps = model.eps(x_t, tt, ctx)
-        x0_hat = (x_t - sch.sqrt_one_minus_alpha_bars[t] * eps) / sch.sqrt_alpha_bars[t]
+        x_t = q_sample(sch, x0, tt, noise)
+        eps, x0_hat = model.predict(x_t, tt, ctx)                 # whichever the network predicts
         out["t"].append(int(t))
         out["eps_mse"].append(float(((eps - noise) ** 2).mean()))
         out["x0_mse"].append(float(((x0_hat - x0) ** 2).mean()))

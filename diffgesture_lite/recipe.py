@@ -28,7 +28,7 @@ from .data import SyntheticCoSpeech
 from .evaluate import make_scorer, sample_split, write_between_markers
 from .metrics import load_feature_extractor
 from .model import DiffGesture
-from .resources import results_path
+from .resources import read_results, results_path
 from .sampling import SamplingConfig
 from .train import RECIPES, train
 
@@ -84,12 +84,11 @@ def _score_pair(model, test, score, seed: int) -> dict:
 
 def run_one(name: str, steps: int, seed: int, data: dict, ae, test_talks: int = 5) -> dict:
     cfg, train_kw, talks = variant(name)
-    key = talks
-    if key not in data:
-        data[key] = SyntheticCoSpeech("train", cfg.skeleton, n_talks=talks)
+    if talks not in data:
+        data[talks] = SyntheticCoSpeech("train", cfg.skeleton, n_talks=talks)
     torch.manual_seed(seed)
     model = DiffGesture(cfg)
-    hist = train(model, data[key], data["val"], steps=steps, batch_size=32, seed=seed, val_every=steps,
+    hist = train(model, data[talks], data["val"], steps=steps, batch_size=32, seed=seed, val_every=steps,
                  progress=False, **train_kw)
     test = data["test"]
     score = make_scorer(test, data[48], ae, seed=seed)
@@ -120,10 +119,7 @@ def results_table(results: dict) -> str:
 
 def load_results(path: str | Path | None = None) -> dict:
     """The committed recipe results, keyed by variant name."""
-    path = Path(path) if path is not None else RESULTS
-    if not path.is_file():
-        raise FileNotFoundError(f"no recipe results at {path}: run `python -m benchmarks.recipe`")
-    return json.loads(path.read_text())
+    return read_results(RESULTS if path is None else path, "python -m benchmarks.recipe")
 
 
 def main(argv=None) -> dict:

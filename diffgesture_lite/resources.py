@@ -14,10 +14,11 @@ unpacks), and the checkpoint loaders read folders and several files side by side
 
 from __future__ import annotations
 
+import json
 from importlib.resources import files
 from pathlib import Path
 
-__all__ = ["package_path", "asset_path", "results_path", "DEFAULT_MODEL_PATH", "DEFAULT_AE_PATH",
+__all__ = ["package_path", "asset_path", "results_path", "read_results", "DEFAULT_MODEL_PATH", "DEFAULT_AE_PATH",
            "PAPER_RECIPE_MODEL_PATH"]
 
 
@@ -34,6 +35,14 @@ def asset_path(*parts: str) -> Path:
 def results_path(name: str) -> Path:
     """A committed result file the package reads, e.g. ``results_path("ablations.json")``."""
     return package_path("results", name)
+
+
+def read_results(path: str | Path, made_by: str) -> dict:
+    """A committed results JSON file, or a FileNotFoundError that says which command makes it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no results at {path}: run `{made_by}`")
+    return json.loads(path.read_text())
 
 
 DEFAULT_MODEL_PATH = asset_path("tiny_model")   # the shipped tiny model (a checkpoint folder)
