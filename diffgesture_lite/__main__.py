@@ -66,7 +66,7 @@ def cmd_train(args) -> dict:
     cfg = preset(args.preset, backbone=args.backbone, **flags)
     recipe = args.recipe or ("course" if args.preset == "tiny" else "paper")
     torch.manual_seed(args.seed)
-    tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed, n_talks=args.talks)
+    tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed, n_talks=args.talks, voice=args.voice)
     va = SyntheticCoSpeech("val", cfg.skeleton, seed=args.data_seed)
     model = DiffGesture(cfg)
     hist = train(model, tr, va, steps=args.steps, max_seconds=args.minutes * 60 if args.minutes else None,
@@ -75,7 +75,7 @@ def cmd_train(args) -> dict:
     info = {"command": " ".join(["python -m diffgesture_lite", *sys.argv[1:]]), "steps": hist["step"][-1],
             "seconds": round(hist["seconds"], 1), "final_val_loss": hist["val_loss"][-1], "seed": args.seed,
             "data_seed": args.data_seed, "batch_size": args.batch_size, "recipe": recipe,
-            "train_settings": RECIPES[recipe], "train_talks": len(tr.talks), "torch": torch.__version__,
+            "train_settings": RECIPES[recipe], "train_talks": len(tr.talks), "train_voice": args.voice, "torch": torch.__version__,
             "threads": torch.get_num_threads()}
     save_model(model, out, mean_dir=tr.mean_dir, info=info, overwrite=args.overwrite)
     (out / "history.json").write_text(json.dumps({k: hist[k] for k in ("val_step", "val_loss")} | {
@@ -257,6 +257,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     from .config import BACKBONES, PRESETS
+    from .data import VOICES
     from .resources import asset_path, results_path
     from .skeleton import SKELETONS
     from .train import RECIPES
@@ -290,6 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--recipe", default=None, choices=sorted(RECIPES),
                    help="training recipe (default: course for the tiny preset, paper otherwise)")
     t.add_argument("--talks", type=_positive(int), default=None, help="training talks (default: the split's 48)")
+    t.add_argument("--voice", default="plain", choices=VOICES,
+                   help="training talks' voice: plain (the test split's) or varied (a voice drawn per talk)")
     t.add_argument("--out", required=True, help="checkpoint folder to write")
     t.add_argument("--steps", type=_positive(int), default=6000, help="training steps")
     t.add_argument("--minutes", type=_positive(float), default=None, help="time budget (stops early)")

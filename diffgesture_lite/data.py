@@ -7,6 +7,8 @@ audio -> gesture association of co-speech gesture exists and can be measured:
   of the speaker's f0 with a pitch contour and an attack/decay envelope), often preceded by a
   consonant noise burst; stressed syllables are louder with a sharper attack, so they give clear
   onsets. Every syllable onset is kept as ground truth, the stressed ones separately.
+  ``voice="varied"`` (beyond the paper, for training only) speaks the same script with a voice
+  drawn per talk: pitch, formants per vowel, fricatives, breath, room noise.
 * **Motion** (15 fps, either skeleton): each speaker has a rest pose, a handedness and an
   amplitude style. A slow idle sway moves the spine and head; every stressed syllable gets a beat
   stroke whose apex (the low-motion instant BC looks for) falls on the syllable's onset, with an
@@ -33,7 +35,7 @@ from .skeleton import Skeleton, get_skeleton, normalize_dirs
 
 __all__ = [
     "FPS", "SR", "N_POSES", "N_PRE_POSES", "AUDIO_LEN", "STRIDE", "VOCAB", "ICONIC_TOKENS",
-    "N_SPEAKERS", "MAX_STRESSED_ONSETS", "Talk", "SyntheticCoSpeech", "train_mean_dir",
+    "N_SPEAKERS", "MAX_STRESSED_ONSETS", "VOICES", "Talk", "SyntheticCoSpeech", "train_mean_dir",
     "window_stressed_onsets", "clear_caches",
 ]
 
@@ -151,6 +153,62 @@ def _render_audio(rng: np.random.Generator, script: dict, style: SpeakerStyle, s
     return y.astype(np.float32)
 
 
+def _render_audio_varied(rng: np.random.Generator, script: dict, style: SpeakerStyle, seconds: float) -> np.ndarray:
+    """The same script spoken by a randomly drawn voice (``voice="varied"``, beyond the paper).
+
+    The plain voice is ten harmonics with a fixed spectral tilt: one timbre, one room, nothing
+    above about 2.3 kHz but the bursts. Recorded speech has formants that move from vowel to
+    vowel, fricatives, breath and a wide range of pitch, so a model that only heard the plain voice
+    can miss onsets in it. Here every talk draws its own pitch (around the speaker's f0), vocal
+    tract length (formant scale), breathiness, brightness and room noise, every syllable its own
+    vowel (three formants shaping up to 5.5 kHz of harmonics) and its own consonant (a plosive
+    burst, a fricative hiss or none). The syllable timing, stress and loudness of the script are
+    unchanged, so the gestures (which depend only on the script) stay right for the audio.
+    """
+    n = int(np.ceil(seconds * SR)) + AUDIO_LEN
+    y = rng.normal(0, 10 ** rng.uniform(-3.2, -2.3), n)                     # room noise, -70 .. -53 dB
+    f0 = float(np.clip(style.f0 * np.exp(rng.normal(0, 0.3)), 70, 330))      # this talk's pitch
+    tract = rng.uniform(0.85, 1.25)                                          # formant scale
+    breath = rng.uniform(0.0, 0.25)
+    rolloff = rng.uniform(0.6, 1.4)                                          # source slope, 1/h^rolloff
+    for s, d, st, a, b in zip(script["start"], script["dur"], script["stressed"], script["loud"], script["burst"]):
+        i0 = int(round(s * SR))
+        kind = ("plosive" if rng.random() < 0.5 else "fricative") if b else (
+            "fricative" if rng.random() < 0.25 else "none")
+        if kind != "none":
+            nb = int((rng.uniform(0.01, 0.03) if kind == "plosive" else rng.uniform(0.03, 0.07)) * SR)
+            noise = rng.normal(0, 1, nb + 1)
+            if kind == "fricative":                                          # hiss: high-passed noise
+                noise = np.diff(noise) * 0.7
+            level = (0.35 if b else 0.08) * a
+            y[i0:i0 + nb] += level * noise[:nb] * np.hanning(nb)
+            i0 += nb // 2
+        m = int(d * SR)
+        tt = np.arange(m) / SR
+        contour = 1 + (rng.uniform(0.04, 0.2) if st else 0.0) * np.exp(-tt / 0.08) \
+            + rng.uniform(0.01, 0.06) * np.sin(2 * np.pi * tt / d + rng.uniform(0, 6.3))
+        H = int(min(5500.0, 7600.0 / contour.max()) // f0)
+        h = np.arange(1, H + 1)[:, None]                                     # (H, 1)
+        formants = np.array([rng.uniform(300, 850), rng.uniform(850, 2300), rng.uniform(2300, 3300)]) * tract
+        width = np.array([80.0, 120.0, 180.0]) * rng.uniform(0.8, 1.6)
+        f = h * f0                                                           # (H, 1) harmonic frequencies
+        envelope = (np.array([1.0, 0.6, 0.3]) / (1 + ((f - formants) / width) ** 2)).sum(1, keepdims=True) + 0.02
+        amp = envelope * h ** -rolloff
+        amp = amp / np.sqrt((amp ** 2).sum()) * 0.75                        # about the plain voice's level
+        phase = 2 * np.pi * np.cumsum(f0 * contour) / SR
+        voiced = (amp * np.sin(h * phase[None, :] + rng.uniform(0, 6.3, (H, 1)))).sum(0)
+        voiced = voiced + breath * 0.3 * rng.normal(0, 1, m)
+        attack = rng.uniform(0.002, 0.01) if st else rng.uniform(0.02, 0.08)
+        env = np.minimum(tt / attack, 1.0) * np.exp(-tt / (d / rng.uniform(1.6, 3.0)))
+        env[-int(0.01 * SR):] *= np.linspace(1, 0, int(0.01 * SR))
+        seg = y[i0:i0 + m]
+        seg += (a * 0.6 * voiced * env)[:len(seg)]
+    return y.astype(np.float32)
+
+
+VOICES = ("plain", "varied")
+
+
 # ----------------------------------------------------------------------------------------------
 # Motion
 # ----------------------------------------------------------------------------------------------
@@ -264,9 +322,20 @@ def _check_split(split: str) -> int:
     return SPLITS[split]
 
 
+def _check_voice(voice: str) -> str:
+    if voice not in VOICES:
+        raise ValueError(f"unknown voice {voice!r}; expected one of {list(VOICES)}")
+    return voice
+
+
 def make_talk(index: int, split: str = "train", skeleton: str | Skeleton = "ted_gesture",
-              seconds: float = 16.0, seed: int = 0, with_audio: bool = True) -> Talk:
-    """Generate talk ``index`` of ``split``; the same arguments always give the same talk."""
+              seconds: float = 16.0, seed: int = 0, with_audio: bool = True, voice: str = "plain") -> Talk:
+    """Generate talk ``index`` of ``split``; the same arguments always give the same talk.
+
+    ``voice="varied"`` speaks the same script (same gestures, onsets and words) with a voice drawn
+    for this talk (see ``_render_audio_varied``); ``"plain"`` is the course's original voice.
+    """
+    _check_voice(voice)
     sk = get_skeleton(skeleton)
     if seconds < N_POSES / FPS:
         raise ValueError(f"talk seconds must be at least {N_POSES / FPS:.3f} (one clip), got {seconds}")
@@ -277,7 +346,13 @@ def make_talk(index: int, split: str = "train", skeleton: str | Skeleton = "ted_
     style = speaker_styles(seed)[spk]
     script = _script(rng, seconds)
     dirs = _render_motion(script, style, seconds, sk, phase=float(rng.uniform(0, 2 * np.pi)))
-    audio = _render_audio(rng, script, style, seconds) if with_audio else np.zeros(0, np.float32)
+    if not with_audio:
+        audio = np.zeros(0, np.float32)
+    elif voice == "plain":
+        audio = _render_audio(rng, script, style, seconds)
+    else:  # its own stream, so that the script, motion and words match the plain talk's
+        audio = _render_audio_varied(np.random.default_rng([seed, _check_split(split), index, 1]), script, style,
+                                     seconds)
     T = len(dirs)
     words = np.zeros(T, np.int64)
     for s, d, tok in zip(script["start"], script["dur"], script["token"]):
@@ -325,8 +400,9 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
 
     def __init__(self, split: str = "train", skeleton: str | Skeleton = "ted_gesture",
                  n_talks: int | None = None, talk_seconds: float = 16.0, seed: int = 0,
-                 stride: int = STRIDE, mean_dir: torch.Tensor | None = None):
+                 stride: int = STRIDE, mean_dir: torch.Tensor | None = None, voice: str = "plain"):
         _check_split(split)
+        self.voice = _check_voice(voice)
         self.skeleton = get_skeleton(skeleton)
         n_talks = DEFAULT_TALKS[split] if n_talks is None else n_talks
         if not isinstance(n_talks, (int, np.integer)) or n_talks < 1:
@@ -334,7 +410,7 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
         if not isinstance(stride, (int, np.integer)) or stride < 1:
             raise ValueError(f"stride must be a positive integer, got {stride!r}")
         self.split, self.seed, self.talk_seconds, self.stride = split, seed, float(talk_seconds), int(stride)
-        self.talks = [make_talk(i, split, self.skeleton, talk_seconds, seed) for i in range(n_talks)]
+        self.talks = [make_talk(i, split, self.skeleton, talk_seconds, seed, voice=voice) for i in range(n_talks)]
         if mean_dir is None:
             mean_dir = train_mean_dir(self.skeleton, seed, talk_seconds)
         self.skeleton.check_pose_dim(mean_dir, "mean_dir")
@@ -385,4 +461,4 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
 
     def __repr__(self) -> str:
         return (f"SyntheticCoSpeech(split={self.split!r}, skeleton={self.skeleton.name!r}, "
-                f"talks={len(self.talks)}, windows={len(self)}, seed={self.seed})")
+                f"talks={len(self.talks)}, windows={len(self)}, seed={self.seed}, voice={self.voice!r})")
