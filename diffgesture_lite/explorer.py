@@ -18,8 +18,13 @@ here for the notebook.
 
 ipywidgets' ``interactive`` catches every exception its callback raises and only shows it in
 the output area, so a broken callback would pass a test silently. :meth:`Explorer.callback`
-therefore records the exception in ``explorer.last_error`` before re-raising it, and
-:meth:`Explorer.check` (called by :meth:`Explorer.set_controls`) raises it again.
+therefore records the exception in ``explorer.last_error``, and :meth:`Explorer.check` (called
+by :meth:`Explorer.set_controls`) raises it again. What the student sees is the status line
+above the figures (``explorer.status``): the sampler and time of the last update, or a one-line
+message for an invalid setting (a ``ValueError``: no traceback, and ``result`` is None until a
+valid setting). Any other
+exception is a bug, not a setting: it is recorded, shown in the status line and re-raised, so
+``interactive`` prints its traceback.
 """
 
 from __future__ import annotations
@@ -104,6 +109,7 @@ class Explorer:
         self.widget = None
         self.interactive = None
         self.upload_widget = None
+        self.status = None
         self._hold = False
 
     # -------------------------------------------------------------------------- pure work
@@ -232,8 +238,9 @@ class Explorer:
     def callback(self, **settings):
         """What ``interactive`` calls on every control change: update, then show.
 
-        ``interactive`` swallows exceptions, so any exception is stored in ``last_error`` (and
-        shown in the output) before it is re-raised; :meth:`check` raises it again.
+        ``interactive`` swallows exceptions, so any exception is stored in ``last_error`` and
+        :meth:`check` raises it again. An invalid setting (``ValueError``) is reported in the status
+        line only; any other exception is re-raised (a bug should show its traceback).
         """
         if self._hold:
             return None
@@ -241,13 +248,22 @@ class Explorer:
         try:
             result = self.update(**settings)
             self.show(result)
+        except ValueError as e:
+            self.last_error = e
+            self._set_status(f"invalid setting: {e}", error=True)
+            return None
         except Exception as e:
             self.last_error = e
-            with contextlib.suppress(Exception):
-                from IPython.display import HTML, display
-                display(HTML(f"<b style='color:#b00020'>{type(e).__name__}: {html.escape(str(e))}</b>"))
+            self._set_status(f"{type(e).__name__}: {e}", error=True)
             raise
+        T = self.model.schedule.num_steps
+        self._set_status(f"{result['label']}: {result['sampling'].describe(T)}, sampled in {result['seconds']:.2f} s")
         return None
+
+    def _set_status(self, text: str, error: bool = False) -> None:
+        if self.status is not None:
+            color = "#b00020" if error else "#333"
+            self.status.value = f"<span style='color:{color}'>{html.escape(text)}</span>"
 
     def check(self) -> None:
         """Raise the exception recorded by the last failing callback (and forget it)."""
@@ -264,6 +280,7 @@ class Explorer:
         style = {"description_width": "80px"}
         lay = W.Layout(width="300px")
         slider = dict(continuous_update=False, style=style, layout=lay)
+        box = dict(indent=False, style={"description_width": "initial"}, layout=lay)   # whole labels, no cut
         c = {
             "strategy": W.Dropdown(options=list(STRATEGIES), value=s["strategy"], description="noise", style=style,
                                    layout=lay),
@@ -282,9 +299,9 @@ class Explorer:
                                       description="audio", style=style),
             "window": W.IntSlider(value=s["window"], min=0, max=len(self.test) - 1, description="test window",
                                   **slider),
-            "long_audio": W.Checkbox(value=s["long_audio"], description="whole upload (long sequence)"),
-            "animate": W.Checkbox(value=s["animate"], description="animate (slower)"),
-            "empirical": W.Checkbox(value=s["empirical"], description="measure noise correlation"),
+            "long_audio": W.Checkbox(value=s["long_audio"], description="whole upload (long sequence)", **box),
+            "animate": W.Checkbox(value=s["animate"], description="animate (slower)", **box),
+            "empirical": W.Checkbox(value=s["empirical"], description="measure noise correlation", **box),
         }
 
         def enable(_=None):
@@ -306,12 +323,13 @@ class Explorer:
             return
         try:
             self.load_upload(value)
+        except ValueError as e:                       # not audio, empty, too long: the user's file
+            self.last_error = e
+            self._set_status(f"upload: {e}", error=True)
+            return
         except Exception as e:
             self.last_error = e
-            if self.interactive is not None:
-                with self.interactive.out:
-                    from IPython.display import HTML, display
-                    display(HTML(f"<b style='color:#b00020'>upload: {html.escape(str(e))}</b>"))
+            self._set_status(f"upload: {type(e).__name__}: {e}", error=True)
             raise
         if self.controls["source"].value != "upload":
             self.controls["source"].value = "upload"      # triggers the interactive update
@@ -326,10 +344,11 @@ class Explorer:
         self.upload_widget = W.FileUpload(accept="audio/*,.wav,.flac,.ogg,.mp3", multiple=False,
                                           description="upload audio")
         self.upload_widget.observe(self._on_upload, names="value")
+        self.status = W.HTML(value="")
         self.interactive = W.interactive(self.callback, **self.controls)   # runs the callback once
         grid = W.GridBox(list(self.controls.values()),
                          layout=W.Layout(grid_template_columns="repeat(3, 320px)"))
-        self.interactive.children = (self.upload_widget, grid, self.interactive.out)
+        self.interactive.children = (self.upload_widget, grid, self.status, self.interactive.out)
         self.widget = self.interactive
         self.widget.explorer = self
         return self.widget

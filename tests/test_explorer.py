@@ -247,9 +247,9 @@ def test_widget_upload(tiny50, test_split, mean_change, talk_audio):
     assert ex.controls["source"].value == "upload" and ex.result["truth"] is None
     assert ex.upload_name == "hello.wav" and "hello.wav" in ex.result["label"]
     bad = b"not audio" * 100
-    with pytest.raises(ValueError, match="not audio"):
-        ex.upload_widget.value = ({"name": "x.wav", "type": "audio/wav", "size": len(bad), "content": memoryview(bad),
-                                   "last_modified": datetime.datetime.now(datetime.timezone.utc)},)
+    ex.upload_widget.value = ({"name": "x.wav", "type": "audio/wav", "size": len(bad), "content": memoryview(bad),
+                               "last_modified": datetime.datetime.now(datetime.timezone.utc)},)
+    assert "not audio" in ex.status.value                # the user's file: a message, no traceback
     with pytest.raises(ValueError, match="not audio"):
         ex.check()                                       # recorded as well
 
