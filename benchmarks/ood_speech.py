@@ -49,6 +49,18 @@ TEXTS = [
     "room were on fire. Both of them move when they talk.",
     "Imagine a bridge across the river, long and thin, swaying in the wind. Now imagine "
     "walking across it with a heavy bag on your back.",
+    "Good morning, everyone. I have been asked to speak for ten minutes, so I will try to "
+    "say one thing well instead of ten things badly.",
+    "My grandmother kept a garden behind the house. Every spring she planted beans, and "
+    "every summer she gave most of them away.",
+    "If you remember only one number from this talk, let it be this one: forty percent. "
+    "That is how much we wasted, every single year.",
+    "We tried it on Monday. It failed. We tried it on Tuesday. It failed again. On Friday, "
+    "at six in the evening, it finally worked.",
+    "Look at your hands for a moment. They have written letters, carried children, and "
+    "built cities. They also talk, whether you want them to or not.",
+    "The question is not whether machines will change our work. They already have. The "
+    "question is who decides how, and for whose benefit.",
 ]
 
 # (name, espeak voice, words per minute, pitch 0-99, sox effects after resampling, noise SNR dB or None)
@@ -59,6 +71,12 @@ VOICES = [
     ("us_female_fast_phone", "en-us+f4", 195, 75, ["sinc", "300-3400"], None),
     ("caribbean_low", "en-029+m7", 160, 30, ["pitch", "-300"], None),
     ("rp_slow_reverb_noisy", "en-gb-x-rp+Andrea", 125, 60, ["tempo", "0.9", "reverb", "30"], 25.0),
+    ("lancaster_klatt", "en-gb-x-gbclan+klatt", 155, 45, [], None),
+    ("nyc_female_fast", "en-us-nyc+f3", 185, 65, ["pitch", "200"], 30.0),
+    ("midlands_female_phone", "en-gb-x-gbcwmd+Annie", 160, 55, ["sinc", "300-3400", "reverb", "20"], None),
+    ("us_grandpa_slow", "en-us+grandpa", 120, 25, [], 20.0),
+    ("caribbean_female_reverb", "en-029+f5", 165, 80, ["reverb", "60", "50", "90"], None),
+    ("gb_klatt_noisy_tempo", "en-gb+klatt3", 150, 50, ["tempo", "1.1"], 12.0),
 ]
 
 
@@ -89,7 +107,8 @@ def make_material(out: Path = MATERIAL, seed: int = 0) -> list[Path]:
             paths.append(path)
     (out / "README.md").write_text(
         "Speech made for `benchmarks/ood_speech.py` with espeak-ng and sox (`python -m benchmarks.ood_speech "
-        "--make`); the texts are written for this check. One file per voice:\n\n"
+        "--make`); the texts are written for this check. sox dithers when it writes 16-bit samples, so a re-make "
+        "differs from the committed files by that dither (about 70 dB below the speech) and nothing else. One file per voice:\n\n"
         + "\n".join(f"- `{n}.wav`: espeak-ng voice `{v}`, {w} wpm, pitch {p}; sox `{' '.join(e) or '-'}`; "
                     + (f"white noise at {s:g} dB SNR" if s else "no added noise") for n, v, w, p, e, s in VOICES) + "\n")
     return paths
