@@ -36,7 +36,7 @@ from .skeleton import Skeleton, get_skeleton, normalize_dirs
 __all__ = [
     "FPS", "SR", "N_POSES", "N_PRE_POSES", "AUDIO_LEN", "STRIDE", "VOCAB", "ICONIC_TOKENS",
     "N_SPEAKERS", "MAX_STRESSED_ONSETS", "VOICES", "Talk", "SyntheticCoSpeech", "train_mean_dir",
-    "window_stressed_onsets", "clear_caches",
+    "window_stressed_onsets", "clear_caches", "performed_by",
 ]
 
 STRIDE = 10              # training windows are cut every 10 frames
@@ -362,6 +362,28 @@ def make_talk(index: int, split: str = "train", skeleton: str | Skeleton = "ted_
                 loudness=script["loud"].astype(np.float64))
 
 
+def performed_by(script_talk: int, speaker_talk: int, split: str = "train", skeleton: str | Skeleton = "ted_gesture",
+                 seconds: float = 16.0, seed: int = 0) -> np.ndarray:
+    """Talk ``script_talk``'s script gestured by talk ``speaker_talk``'s speaker: (T, pose_dim) dirs.
+
+    The motion a perfect model would make if it heard ``script_talk``'s audio but had the style
+    (rest pose, handedness, amplitude, sway) of ``speaker_talk``'s speaker: the oracle of the
+    "other window's audio" control of :func:`~diffgesture_lite.evaluate.evaluate`.
+    ``performed_by(i, i)`` is talk ``i``'s own ``dirs``.
+    """
+    sk = get_skeleton(skeleton)
+    k = _check_split(split)
+
+    def parts(index):
+        rng = np.random.default_rng([seed, k, index])       # the draws of make_talk, in its order
+        style = speaker_styles(seed)[int(rng.integers(N_SPEAKERS))]
+        script = _script(rng, seconds)
+        return style, script, float(rng.uniform(0, 2 * np.pi))
+
+    style, _, phase = parts(speaker_talk)
+    return _render_motion(parts(script_talk)[1], style, seconds, sk, phase=phase)
+
+
 @functools.lru_cache(maxsize=8)
 def _train_mean(skeleton_name: str, seed: int, seconds: float, n_talks: int) -> np.ndarray:
     dirs = [make_talk(i, "train", skeleton_name, seconds, seed, with_audio=False).dirs for i in range(n_talks)]
@@ -458,6 +480,27 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
     def dirs(self, poses: torch.Tensor) -> torch.Tensor:
         """Model-space poses back to unit direction vectors: add the mean, renormalise."""
         return normalize_dirs(poses + self.mean_dir.to(poses), self.skeleton)
+
+    def swapped_script_poses(self, shift: int) -> torch.Tensor:
+        """(W, 34, C) model-space poses of every window as gestured to another talk's script.
+
+        Window ``w`` gets the motion of :func:`performed_by`: its own speaker gesturing the script of
+        the talk whose window sits ``shift`` windows earlier (what ``torch.roll(audio, shift, 0)``
+        puts in its place), with its own 4 seed poses. ``shift`` must be a whole number of talks.
+        """
+        per_talk = {int((self.talk_index == k).sum()) for k in range(len(self.talks))}
+        if len(per_talk) != 1 or shift % next(iter(per_talk)) != 0:
+            raise ValueError(f"shift must be a multiple of the windows per talk ({sorted(per_talk)}), got {shift}")
+        n = len(self.talks)
+        step = shift // next(iter(per_talk))
+        out = self.poses.clone()
+        for k in range(n):
+            dirs = torch.from_numpy(performed_by((k - step) % n, k, self.split, self.skeleton, self.talk_seconds,
+                                                 self.seed))
+            for w in torch.nonzero(self.talk_index == k).flatten().tolist():
+                s = int(self.start_frame[w])
+                out[w, N_PRE_POSES:] = dirs[s + N_PRE_POSES:s + N_POSES] - self.mean_dir
+        return out
 
     def __repr__(self) -> str:
         return (f"SyntheticCoSpeech(split={self.split!r}, skeleton={self.skeleton.name!r}, "

@@ -92,6 +92,8 @@ def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: Syntheti
         t = time.perf_counter()
         poses = sample_split(model, test_ds, sampling=s, **kw)
         rows[name] = score(poses, time.perf_counter() - t)
+    if controls:  # what a perfect model would score with the other window's audio (no sampling)
+        rows["oracle: other window's script, own speaker"] = score(test_ds.swapped_script_poses(shift))
     return {"rows": rows, "n_clips": len(test_ds), "sampling": s.to_dict(),
             "sampler": s.describe(model.schedule.num_steps), "torch": torch.__version__,
             "threads": torch.get_num_threads()}
