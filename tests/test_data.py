@@ -13,10 +13,13 @@ from diffgesture_lite.data import (
     SR,
     STRIDE,
     SyntheticCoSpeech,
+    _train_mean,
+    clear_caches,
     make_talk,
     train_mean_dir,
     window_stressed_onsets,
 )
+from diffgesture_lite.metrics import motion_beats
 from diffgesture_lite.skeleton import TED_GESTURE
 
 WINDOW_SECONDS = N_POSES / FPS
@@ -52,8 +55,27 @@ def test_different_seeds_differ():
 
 
 def test_train_mean_is_deterministic():
-    torch.testing.assert_close(train_mean_dir("ted_gesture", seed=0), train_mean_dir("ted_gesture", seed=0),
-                               rtol=0, atol=0)
+    first = train_mean_dir("ted_gesture", seed=0)
+    clear_caches()                          # the second call must rebuild, not hit the lru_cache
+    assert _train_mean.cache_info().currsize == 0
+    again = train_mean_dir("ted_gesture", seed=0)
+    assert _train_mean.cache_info().misses == 1 and _train_mean.cache_info().hits == 0
+    torch.testing.assert_close(again, first, rtol=0, atol=0)   # a cold rebuild repeats bit for bit
+    # ... and it is the mean of the 48 training talks, recomputed here from make_talk in float64.
+    # The package averages n = 11,520 float32 frames; a sequential float32 sum of n unit-bounded
+    # terms is off by at most n * 2^-24 (~7e-4) before the division (measured: 8e-5).
+    frames = np.concatenate([make_talk(i, "train", with_audio=False).dirs for i in range(48)]).astype(np.float64)
+    np.testing.assert_allclose(again.numpy(), frames.mean(0), rtol=0, atol=len(frames) * 2.0 ** -24)
+
+
+def test_train_mean_follows_its_arguments():
+    # a small configuration, recomputed independently: n_talks, seconds and seed all enter
+    kw = dict(seconds=5.0, n_talks=3)
+    for seed in (0, 1):
+        frames = np.concatenate([make_talk(i, "train", seconds=5.0, seed=seed, with_audio=False).dirs
+                                 for i in range(3)]).astype(np.float64)
+        np.testing.assert_allclose(train_mean_dir(seed=seed, **kw).numpy(), frames.mean(0), rtol=0, atol=1e-5)
+    assert (train_mean_dir(seed=0, **kw) - train_mean_dir(seed=1, **kw)).abs().max() > 1e-2
 
 
 def test_splits_share_no_talk():
@@ -234,9 +256,8 @@ def beats_and_onsets(train_split, test_split):
 
 
 def test_motion_beats_helper_matches_package(beats_and_onsets, test_split):
-    metrics = pytest.importorskip("diffgesture_lite.metrics")
     beats, _, mean_change = beats_and_onsets
-    pkg = metrics.motion_beats(test_split.dirs(test_split.poses), mean_change, "ted_gesture")
+    pkg = motion_beats(test_split.dirs(test_split.poses), mean_change, "ted_gesture")
     assert len(pkg) == len(beats)
     for a, b in zip(pkg, beats):
         np.testing.assert_allclose(a, b)

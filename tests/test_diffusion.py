@@ -149,12 +149,55 @@ def _oracle(sched, x0):
     return eps_fn
 
 
-@pytest.mark.parametrize("noise", ["naive", "thresholding", "smooth"])
-def test_ddpm_with_oracle_returns_x0(sched, noise):
+def test_ddpm_with_oracle_returns_x0(sched):
+    # (the last step t = 1 has sigma_1 = 0 and lands on x0 whatever the noise strategy did
+    # before it: the strategies are told apart by test_ddpm_oracle_steps_sample_the_posterior)
     x0 = torch.randn(2, 34, 27, generator=torch.Generator().manual_seed(0)) * 0.5
-    out = ddpm_sample(_oracle(sched, x0), sched, x0.shape, strategy=noise,
-                      generator=torch.Generator().manual_seed(1))
+    out = ddpm_sample(_oracle(sched, x0), sched, x0.shape, generator=torch.Generator().manual_seed(1))
     torch.testing.assert_close(out, x0, atol=1e-4, rtol=1e-4)
+
+
+# corr(z_i(t), z_j(t)) = sigma_a1(t)^2 of each strategy with the default t0 = 25, written out
+ORACLE_CORRELATION = {
+    "naive": lambda t: 0.0,
+    "constant": lambda t: 1.0,
+    "thresholding": lambda t: 1.0 if t <= 25 else 0.0,
+    "smooth": lambda t: ((25 - t) / 25) ** 4 if t < 25 else 0.0,   # the authors' quadratic ramp
+}
+
+
+@pytest.mark.parametrize("noise", list(ORACLE_CORRELATION))
+def test_ddpm_oracle_steps_sample_the_posterior(sched, noise):
+    """With an oracle eps, each DDPM step x_t -> x_{t-1} must be a draw from the posterior
+    q(x_{t-1} | x_t, x_0) = N(mu~_t(x_t, x_0), beta~_t I), with the strategy's noise shaping it:
+
+        mu~_t   = sqrt(ab_{t-1}) beta_t / (1 - ab_t) x_0 + sqrt(alpha_t) (1 - ab_{t-1}) / (1 - ab_t) x_t
+        beta~_t = (1 - ab_{t-1}) / (1 - ab_t) beta_t
+
+    so u = (x_{t-1} - mu~_t) / sqrt(beta~_t) has mean 0 and variance 1 in every frame (Property 1)
+    and two frames correlate by sigma_a1(t)^2. 500 clips x 8 channels give n = 4,000 independent
+    values per statistic: se 0.016 for the mean, sqrt(2 / n) = 0.022 for the variance and
+    (1 - rho^2) / sqrt(n) <= 0.016 for the correlation; each is held to 4 se. Steps above t = 1,
+    where the noise enters (sigma_1 = 0), and on both sides of t0 = 25."""
+    B, N, C = 500, 2, 8
+    x0 = torch.randn(B, N, C, generator=torch.Generator().manual_seed(0)) * 0.5
+    _, traj = ddpm_sample(_oracle(sched, x0), sched, (B, N, C), strategy=noise, return_trajectory=True,
+                          generator=torch.Generator().manual_seed(1))
+    betas, alpha_bars, sigma2 = _float64_tables()
+    x0, traj = x0.double(), traj.double()
+    n = B * C
+    for t in (2, 10, 20, 26, 300):
+        ab, ab_prev, beta = alpha_bars[t], alpha_bars[t - 1], betas[t]
+        mu = ab_prev.sqrt() * beta / (1 - ab) * x0 + (1 - beta).sqrt() * (1 - ab_prev) / (1 - ab) * traj[t]
+        u = (traj[t - 1] - mu) / sigma2[t].sqrt()                         # (B, N, C)
+        a, b = u[:, 0].reshape(-1), u[:, 1].reshape(-1)
+        assert abs(a.mean().item()) < 4 / math.sqrt(n), (noise, t, a.mean())
+        assert abs(a.var().item() - 1) < 4 * math.sqrt(2 / (n - 1)), (noise, t, a.var())
+        rho = ORACLE_CORRELATION[noise](t)
+        r = torch.corrcoef(torch.stack([a, b]))[0, 1].item()
+        # rho = 1: the frames share one draw and only float32 rounding of the chain separates
+        # them (measured: 1 - r ~ 1e-11)
+        assert abs(r - rho) < max(4 * (1 - rho ** 2) / math.sqrt(n), 1e-6), (noise, t, r, rho)
 
 
 @pytest.mark.parametrize("steps, eta", [(50, 0.0), (7, 0.0), (50, 1.0)])

@@ -115,14 +115,38 @@ def test_clip_metrics(test_split, mean_change):
     assert mean_change.shape == (len(test_split.skeleton.bc_bone_pairs),) and (mean_change > 0).all()
 
 
+# Property 1's correlation sigma_a1(t)^2 for t0 = 20 and the authors' quadratic ramp, written out
+CORRELATION_T0_20 = {
+    "naive": lambda t: 0.0,
+    "constant": lambda t: 1.0,
+    "thresholding": lambda t: 1.0 if t <= 20 else 0.0,
+    "smooth": lambda t: ((20 - t) / 20) ** 4 if t < 20 else 0.0,
+}
+
+
 @pytest.mark.parametrize("name", STRATEGIES)
 def test_noise_correlation_matches_sigma_a1_squared(name):
     s = make_strategy(name, t0=20, ramp="quadratic", num_steps=T50)
     c = E.noise_correlation(s, n_samples=400, n_channels=27, generator=torch.Generator().manual_seed(0))
-    np.testing.assert_allclose(c["predicted"], [s.sigma_a1(t) ** 2 for t in range(T50 + 1)])
-    pred = c["predicted"][c["t_empirical"]]
-    assert len(c["t_empirical"]) > 10
-    assert np.all(np.abs(c["empirical"] - pred) <= 5 * c["se"] + 1e-9)       # 5 standard errors
+    closed = np.array([CORRELATION_T0_20[name](t) for t in range(T50 + 1)])
+    np.testing.assert_allclose(c["predicted"], closed, rtol=0, atol=1e-12)
+    ts = c["t_empirical"]
+    assert len(ts) > 10 and set(ts) >= {0, 10, 20, T50}
+    # its measured points against the closed form, with the standard error written out here:
+    # n = 400 clips x 27 channels = 10,800 independent pairs, se = (1 - rho^2) / sqrt(n)
+    se = (1 - closed[ts] ** 2) / math.sqrt(400 * 27)
+    np.testing.assert_allclose(c["se"], se, rtol=1e-6, atol=1e-11)
+    assert np.all(np.abs(c["empirical"] - closed[ts]) <= 5 * se + 1e-9)       # 5 standard errors
+    # and against an estimate made here from the strategy's own draws (1,000 clips x 27 channels):
+    # two independent estimates differ with standard error sqrt(se^2 + se_here^2)
+    g = torch.Generator().manual_seed(1)
+    for t in (5, 15, 30):
+        i = list(ts).index(t)
+        z = s.sample((1000, 2, 27), t, generator=g).double()                  # (clips, 2 frames, C)
+        a, b = z[:, 0].reshape(-1).numpy(), z[:, 1].reshape(-1).numpy()
+        here = 1.0 if closed[t] == 1.0 else float(np.corrcoef(a, b)[0, 1])  # rho = 1: identical frames
+        se_here = (1 - closed[t] ** 2) / math.sqrt(a.size)
+        assert abs(c["empirical"][i] - here) <= 5 * math.hypot(se[i], se_here) + 1e-9, (t, c["empirical"][i], here)
     empty = E.noise_correlation(s, n_samples=0)
     assert len(empty["empirical"]) == 0 and len(empty["predicted"]) == T50 + 1
 
@@ -135,7 +159,8 @@ def test_figures(test_split, mean_change):
     fig = E.noise_correlation_figure(s, E.noise_correlation(s, n_samples=50),
                                      used_t=SamplingConfig().noise_steps(T50))
     ax = fig.axes[0]
-    np.testing.assert_allclose(ax.lines[0].get_ydata(), s.correlation()[1:])  # the curve is sigma_a1^2
+    np.testing.assert_allclose(ax.lines[0].get_ydata(),                      # the curve is sigma_a1^2
+                               [CORRELATION_T0_20["smooth"](t) for t in range(1, T50 + 1)], rtol=0, atol=1e-12)
     plt.close(fig)
     truth = test_split.dirs(test_split.poses[0]).numpy()
     fig = E.render_clip(truth, truth=truth, onsets=[0.5], kind="still", mean_change=mean_change)
@@ -191,7 +216,8 @@ def test_explorer_update(explorer, talk_audio):
     assert r["dirs"].shape == r["truth"].shape == (34, 27)
     assert set(r["metrics"]) == {"generated", "ground_truth"}
     assert r["audio"].shape == (int(math.ceil(34 / FPS * SR)),)
-    np.testing.assert_allclose(r["correlation"]["predicted"], r["strategy"].correlation())
+    np.testing.assert_allclose(r["correlation"]["predicted"], [float(t <= 10) for t in range(T50 + 1)],
+                               rtol=0, atol=0)                              # thresholding at t0 = 10
     assert len(r["noise_steps"]) == 9 and r["sampling"].ddim_steps == 10          # DDIM-10, eta 1
     assert explorer.settings["t0"] == 10 and explorer.result is r
     with pytest.raises(ValueError, match="unknown explorer setting"):

@@ -57,6 +57,46 @@ def test_context_combinations(a, t, s, small_split):
     assert ctx.shape == (2, 34, cfg.context_dim)
 
 
+@pytest.mark.parametrize("a, t, s", list(itertools.product([False, True], repeat=3)))
+def test_context_combinations_hear_exactly_their_inputs(a, t, s, small_split):
+    """Each of Table 2's eight models responds to the context it enables and to nothing else.
+
+    Every input is passed (``context`` ignores the disabled ones); each is swapped in turn for
+    another value (the seed poses and audio of two windows of the other talk, every word shifted
+    to another token, the next speaker id). An enabled input changes its own slice of the context
+    [seed poses 27, indicator 1, audio 32, text 32, speaker 16] and nothing else, and the
+    denoiser's output by > 1e-4 (measured >= 5.8e-3 for audio, the least, on this untrained
+    model; float32 rounding of outputs of order 1 is ~1e-7); a disabled one leaves both bit for
+    bit the same. Eval mode, so that the text encoder's dropout draws nothing.
+    """
+    torch.manual_seed(0)
+    model = DiffGesture(preset("tiny_paper", use_audio=a, use_text=t, use_speaker=s, depth=2)).eval()
+    b, other = small_split.batch(torch.arange(2)), small_split.batch(torch.tensor([30, 31]))
+    assert (b["speaker"] < 7).all()                                           # speaker + 1 is valid
+    inputs = dict(seed_poses=b["poses"][:, :4], audio=b["audio"], words=b["words"], speaker=b["speaker"])
+    swapped = dict(seed_poses=other["poses"][:, :4], audio=other["audio"], words=(b["words"] + 7) % 40,
+                   speaker=b["speaker"] + 1)
+    widths = dict(seed_poses=28, audio=32 * a, words=32 * t, speaker=16 * s)   # the context layout
+    enabled = dict(seed_poses=True, audio=a, words=t, speaker=s)
+    start = dict(zip(widths, itertools.accumulate([0, *widths.values()])))
+    g = torch.Generator().manual_seed(0)
+    x_t, tt = torch.randn(2, 34, 27, generator=g), torch.tensor([10, 300])
+    with torch.no_grad():
+        ctx = model.context(**inputs)
+        out = model.eps(x_t, tt, ctx)
+        for name in inputs:
+            ctx2 = model.context(**(inputs | {name: swapped[name]}))
+            out2 = model.eps(x_t, tt, ctx2)
+            moved = (ctx2 != ctx).any(0).any(0)                                  # (ctx_dim,) columns that changed
+            own = torch.zeros_like(moved)
+            own[start[name]: start[name] + widths[name]] = True
+            if enabled[name]:
+                assert moved[own].any() and not moved[~own].any(), name
+                assert (out2 - out).abs().max() > 1e-4, name
+            else:
+                assert torch.equal(ctx2, ctx) and torch.equal(out2, out), name
+
+
 def test_missing_modality_raises(small_split):
     model = DiffGesture(preset("tiny_paper", use_text=True, depth=2))
     batch = small_split.batch(torch.arange(2))
@@ -96,6 +136,33 @@ def test_backbones_same_interface(backbone):
         net(x, torch.tensor([1e-3, 0.01]), ctx[..., :-1])
     with pytest.raises(ValueError, match="beta"):
         net(x, torch.tensor([1e-3]), ctx)
+
+
+@pytest.mark.parametrize("backbone", ["transformer", "gru", "conv"])
+def test_backbones_mix_frames_as_built(backbone):
+    """Which input frames each output frame reads (float64, eval mode, d out / d x_t by autograd):
+    the transformer (attention) and the bidirectional GRU reach across the whole clip, frame 0 <->
+    frame 33 (measured: >= 1e-9 for the untrained 1-layer GRU, whose gates shrink long paths;
+    exact zero is the alternative); the 1D-Conv U-Net is local: three scales of kernel-3 convs
+    and two linear up-samplings reach about +-13 frames, so frame 0 reads frame 1 but not frame 33.
+    No backbone mixes the clips of a batch."""
+    cfg = preset("tiny_paper", backbone=backbone, hidden=32, depth=2, gru_layers=1)
+    torch.manual_seed(0)
+    net = build_denoiser(cfg).eval().double()
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 34, 27, generator=g, dtype=torch.float64, requires_grad=True)
+    ctx = torch.randn(2, 34, cfg.context_dim, generator=g, dtype=torch.float64)
+    out = net(x, torch.tensor([1e-3, 0.01], dtype=torch.float64), ctx)
+    reads = {}
+    for i in (0, 33):
+        (grad,) = torch.autograd.grad(out[0, i].sum(), x, retain_graph=True)
+        assert torch.equal(grad[1], torch.zeros_like(grad[1]))               # clip 1 is not read
+        reads[i] = grad[0].abs().amax(-1)                                     # (34,) per input frame
+    assert reads[0][0] > 1e-6 and reads[0][1] > 1e-6 and reads[33][33] > 1e-6
+    if backbone == "conv":
+        assert reads[0][33] == 0 and reads[33][0] == 0
+    else:
+        assert reads[0][33] > 1e-12 and reads[33][0] > 1e-12
 
 
 def test_head_negative_slope_one_is_linear():
@@ -213,14 +280,25 @@ def test_sample_restores_training_mode(tiny50):
 # ----------------------------------------------------------------------------------------------
 
 
-def test_overfit_one_batch(small_split):
-    """60 Adam steps on one batch of 8 clips (~1 s): the fixed-noise loss falls below 0.6x.
+# backbone -> the small size trained here (the transformer: 2 blocks; the GRU: 1 layer)
+SMALL_BACKBONES = {"transformer": dict(depth=2), "gru": dict(gru_layers=1), "conv": {}}
 
-    A 2-block tiny model with seed-pose context only (the audio encoder dominates CPU time and
-    is not needed to memorise one batch). Measured: 1.07 -> 0.29 (ratio 0.27) for two seeds.
+
+@pytest.mark.parametrize("backbone", list(SMALL_BACKBONES))
+def test_overfit_one_batch(small_split, backbone):
+    """60 Adam steps on one batch of 8 clips (~1-2 s each): the fixed-draw loss falls below 0.6x.
+
+    A small model with seed-pose context only (the audio encoder dominates CPU time and is not
+    needed here). Why 0.6: the target eps of every draw is independent of t and the context, so
+    a network that does not carry x_t through its backbone to the output cannot have an expected
+    loss below E|eps|^2 = 1 on draws it was not trained on (the evaluation draws come from their
+    own seeds). Falling below 0.6 therefore needs a backbone that reads x_t frame by frame and
+    trains. Measured for seeds 0-2 (before -> after ratio): transformer 0.25-0.27, GRU 0.28-0.30,
+    1D-Conv 0.26-0.28. (It is not memorisation: the best per-dimension linear shrinkage of x_t,
+    which needs no training at all, reaches 0.046 on the same draws.)
     """
     torch.manual_seed(0)
-    model = DiffGesture(preset("tiny_paper", depth=2, use_audio=False))
+    model = DiffGesture(preset("tiny_paper", backbone=backbone, use_audio=False, **SMALL_BACKBONES[backbone]))
     batch = small_split.batch(torch.arange(8))
 
     def fixed_loss():  # the same t, noise and null-context draws every time
@@ -237,7 +315,7 @@ def test_overfit_one_batch(small_split):
         loss.backward()
         opt.step()
     after = fixed_loss()
-    assert 0.5 < before < 2.0  # an untrained eps-predictor: MSE near Var(eps) = 1
+    assert 0.8 < before < 1.5  # an untrained eps-predictor: MSE near Var(eps) = 1
     assert after < 0.6 * before, (before, after)
 
 

@@ -20,6 +20,15 @@ from diffgesture_lite.stabilizer import (
 
 T, T0 = 500, 25
 
+STRATEGIES = {
+    "naive": lambda: Naive(T),
+    "constant": lambda: Constant(T),
+    "thresholding": lambda: Thresholding(T0, T),
+    "quadratic": lambda: Smooth("quadratic", T0, T),
+    "linear": lambda: Smooth("linear", T0, T),
+    "cosine": lambda: Smooth("cosine", T0, T),
+}
+
 # ----------------------------------------------------------------------------------------------
 # sigma_a1 tables
 # ----------------------------------------------------------------------------------------------
@@ -28,8 +37,6 @@ T, T0 = 500, 25
 def test_naive_and_constant_tables():
     assert all(Naive(T).sigma_a1(t) == 0.0 for t in range(T + 1))
     assert all(Constant(T).sigma_a1(t) == 1.0 for t in range(T + 1))
-    np.testing.assert_array_equal(Naive(T).correlation(), 0.0)
-    np.testing.assert_array_equal(Constant(T).correlation(), 1.0)
 
 
 def test_thresholding_table():
@@ -44,7 +51,44 @@ def test_authors_quadratic_table():
         want = (t - T0) ** 2 / T0 ** 2 if t < T0 else 0.0
         assert s.sigma_a1(t) == pytest.approx(want, abs=1e-12), t
         assert s.sigma_a2(t) == pytest.approx(math.sqrt(1 - want ** 2), abs=1e-12), t
-    np.testing.assert_allclose(s.correlation(), [s.sigma_a1(t) ** 2 for t in range(T + 1)])
+
+
+# correlation(): Property 1's frame-to-frame correlation sigma_a1(t)^2, written out per strategy
+CLOSED_FORM_CORRELATION = {
+    "naive": lambda t: 0.0,
+    "constant": lambda t: 1.0,
+    "thresholding": lambda t: 1.0 if t <= T0 else 0.0,
+    "quadratic": lambda t: ((T0 - t) / T0) ** 4 if t < T0 else 0.0,            # ((t0 - t)^2 / t0^2)^2
+    "linear": lambda t: ((T0 - t) / T0) ** 2 if t < T0 else 0.0,
+    "cosine": lambda t: (0.5 * (1 + math.cos(math.pi * t / T0))) ** 2 if t < T0 else 0.0,
+}
+
+
+@pytest.mark.parametrize("name", list(CLOSED_FORM_CORRELATION))
+def test_correlation_is_the_closed_form(name):
+    c = STRATEGIES[name]().correlation()
+    assert c.shape == (T + 1,)
+    np.testing.assert_allclose(c, [CLOSED_FORM_CORRELATION[name](t) for t in range(T + 1)], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", list(CLOSED_FORM_CORRELATION))
+def test_correlation_matches_the_drawn_noise(name):
+    """correlation()[t] against the Pearson correlation of frames 0 and 1 of noise the strategy
+    draws: n = 20,000 independent pairs (2,000 clips x 10 channels), standard error
+    (1 - rho^2) / sqrt(n) <= 0.007, so 4 se is a test that tells rho = 0.13 from 0.
+    Where rho is exactly 0 or 1 the draw must give exactly independent or identical frames."""
+    strategy = STRATEGIES[name]()
+    pred = strategy.correlation()
+    g = torch.Generator().manual_seed(11)
+    for t in (1, 5, 12, 20, 24, 25, 26, 300):
+        z = strategy.sample((2000, 2, 10), t, generator=g).double()               # (n_clips, 2, C)
+        a, b = z[:, 0].reshape(-1).numpy(), z[:, 1].reshape(-1).numpy()
+        if pred[t] == 1.0:
+            np.testing.assert_array_equal(a, b)
+            continue
+        r = np.corrcoef(a, b)[0, 1]
+        se = (1 - pred[t] ** 2) / math.sqrt(a.size)
+        assert abs(r - pred[t]) < 4 * se, (name, t, r, pred[t], se)
 
 
 @pytest.mark.parametrize("ramp", sorted(RAMPS))
@@ -84,14 +128,6 @@ def _property1_failures(r: dict) -> list[str]:
     return failed
 
 
-STRATEGIES = {
-    "naive": lambda: Naive(T),
-    "constant": lambda: Constant(T),
-    "thresholding": lambda: Thresholding(T0, T),
-    "quadratic": lambda: Smooth("quadratic", T0, T),
-    "linear": lambda: Smooth("linear", T0, T),
-    "cosine": lambda: Smooth("cosine", T0, T),
-}
 TS = [1, 5, 12, 20, 24, 30]
 
 
@@ -102,7 +138,7 @@ def test_property1_holds(name):
         # 4000 clips x 8 channels: 32,000 values per check (only frames 0 and 1 are used)
         r = property1_check(strategy, t, n_samples=4000, n_frames=2, n_channels=8,
                             generator=torch.Generator().manual_seed(1000 * t + 7))
-        assert r["corr_pred"] == pytest.approx(strategy.sigma_a1(t) ** 2)
+        assert r["corr_pred"] == pytest.approx(CLOSED_FORM_CORRELATION[name](t), abs=1e-12)
         assert _property1_failures(r) == [], (name, t, r)
 
 
