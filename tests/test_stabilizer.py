@@ -75,8 +75,8 @@ def test_correlation_is_the_closed_form(name):
 def test_correlation_matches_the_drawn_noise(name):
     """correlation()[t] against the Pearson correlation of frames 0 and 1 of noise the strategy
     draws: n = 20,000 independent pairs (2,000 clips x 10 channels), standard error
-    (1 - rho^2) / sqrt(n) <= 0.007, so 4 se is a test that tells rho = 0.13 from 0.
-    Where rho is exactly 0 or 1 the draw must give exactly independent or identical frames."""
+    (1 - rho^2) / sqrt(n) <= 0.007, so the 4 se allowed tell rho = 0.13 from 0 eighteen times
+    over. Where rho is exactly 1 the strategy must draw identical frames."""
     strategy = STRATEGIES[name]()
     pred = strategy.correlation()
     g = torch.Generator().manual_seed(11)
