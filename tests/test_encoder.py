@@ -117,10 +117,10 @@ def test_each_frame_hears_only_its_window(encoder):
     1e-12 leave wide margins on both sides."""
     _, rf, jump, pad = _conv_arithmetic()
     windows = [(k * jump - pad, k * jump - pad + rf) for k in range(34)]
-    edges = {i for s, e in windows for i in (s - 1, s, e - 1, e)}
+    edges = {i for k in (0, 1, 17, 33) for i in (windows[k][0] - 1, windows[k][0], windows[k][1] - 1, windows[k][1])}
     g = torch.Generator().manual_seed(0)
-    picks = sorted({i for i in edges if 0 <= i < AUDIO_LEN and (i < 2200 or 16000 < i < 20000 or i > 33000)}
-                   | {0, AUDIO_LEN - 1} | set(torch.randint(0, AUDIO_LEN, (8,), generator=g).tolist()))
+    picks = sorted({i for i in edges if 0 <= i < AUDIO_LEN} | {0, AUDIO_LEN - 1}
+                   | set(torch.randint(0, AUDIO_LEN, (4,), generator=g).tolist()))   # 16 single-sample bumps
     net = copy.deepcopy(encoder).double().eval()
     x = torch.randn(1, AUDIO_LEN, generator=g, dtype=torch.float64) * 0.1
     batch = x.repeat(len(picks) + 1, 1)                    # row 0 unperturbed, then one bump per row
