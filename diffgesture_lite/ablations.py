@@ -32,7 +32,7 @@ from .resources import read_results, results_path
 from .sampling import SamplingConfig
 from .train import RECIPES, train
 
-__all__ = ["summarise", "TRAIN_TALKS", "METRICS", "CONTEXTS", "TABLE3_BACKBONES", "PAPER_TABLE2", "PAPER_TABLE3",
+__all__ = ["summarise", "seed_values", "seed_margin", "TRAIN_TALKS", "METRICS", "CONTEXTS", "TABLE3_BACKBONES", "PAPER_TABLE2", "PAPER_TABLE3",
            "RESULTS", "run_name", "config_for", "run_one", "runs", "load_results", "main", "EVAL_SAMPLING",
            "sampler_name"]
 
@@ -98,6 +98,24 @@ def summarise(seed_runs: list[dict]) -> dict:
         out["metrics_se"][k] = (math.sqrt(sum((x - mean) ** 2 for x in v) / (len(v) - 1) / len(v))
                                 if len(v) > 1 else float("nan"))
     return out
+
+
+def seed_values(entry: dict, metric: str = "FGD") -> list[float]:
+    """Every seed's value of ``metric`` in one setting's results entry."""
+    return [r["metrics"][metric] for r in entry["runs"]]
+
+
+def seed_margin(results: dict, better: str, worse: str, metric: str = "FGD") -> float:
+    """How far run ``better`` beats run ``worse`` on a lower-is-better ``metric``, in every seed.
+
+    The worst case over seeds: ``min(worse's values) / max(better's values)``. Above 1, every seed
+    of ``better`` beats every seed of ``worse``; the larger, the wider the margin. With one seed
+    each it is the plain ratio. Names are run names (``"transformer-100"``, ``"gru-100"``).
+    """
+    for name in (better, worse):
+        if name not in results:
+            raise KeyError(f"no results for {name!r}; runs there: {sorted(results)}")
+    return min(seed_values(results[worse], metric)) / max(seed_values(results[better], metric))
 
 
 def runs(only=None) -> list[tuple[str, str]]:
