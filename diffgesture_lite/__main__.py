@@ -53,35 +53,54 @@ def _positive(kind):
 def cmd_train(args) -> dict:
     import torch
 
-    from .checkpoint import save_model
+    from .checkpoint import load_training_state, save_model, save_training_state
     from .config import context_flags, preset
     from .data import SyntheticCoSpeech
     from .model import DiffGesture
-    from .train import RECIPES, train
+    from .train import RECIPES, TrainSetupError, init_distributed, train
 
     out = Path(args.out)
-    if (out / "model.safetensors").exists() and not args.overwrite:
+    if args.resume is not None and Path(args.resume).resolve() == out.resolve():
+        raise UsageError(f"--out {out} is the checkpoint --resume continues from; a resumed run writes a new folder "
+                         "and never overwrites the one it was given")
+    if ((out / "model.safetensors").exists() or (out / "train_state.json").exists()) and not args.overwrite:
         raise UsageError(f"{out} already holds a checkpoint; pass --overwrite to replace it")
+    state = None if args.resume is None else _user_input("--resume", load_training_state, args.resume)
     flags = _user_input("--context", context_flags, args.context)
     cfg = preset(args.preset, backbone=args.backbone, **flags)
     recipe = args.recipe or ("course" if args.preset == "tiny" else "paper")
-    torch.manual_seed(args.seed)
-    tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed, n_talks=args.talks, voice=args.voice)
-    va = SyntheticCoSpeech("val", cfg.skeleton, seed=args.data_seed)
-    model = DiffGesture(cfg)
-    hist = train(model, tr, va, steps=args.steps, max_seconds=args.minutes * 60 if args.minutes else None,
-                 batch_size=args.batch_size, seed=args.seed, val_every=args.val_every, progress=not args.quiet,
-                 **RECIPES[recipe])
-    info = {"command": " ".join(["python -m diffgesture_lite", *sys.argv[1:]]), "steps": hist["step"][-1],
-            "seconds": round(hist["seconds"], 1), "final_val_loss": hist["val_loss"][-1], "seed": args.seed,
-            "data_seed": args.data_seed, "batch_size": args.batch_size, "recipe": recipe,
-            "train_settings": RECIPES[recipe], "train_talks": len(tr.talks), "train_voice": args.voice, "torch": torch.__version__,
-            "threads": torch.get_num_threads()}
-    save_model(model, out, mean_dir=tr.mean_dir, info=info, overwrite=args.overwrite)
-    (out / "history.json").write_text(json.dumps({k: hist[k] for k in ("val_step", "val_loss")} | {
-        "loss_every_50": [sum(hist["loss"][i:i + 50]) / len(hist["loss"][i:i + 50]) for i in range(0, len(hist["loss"]), 50)]}))
-    print(f"trained {info['steps']} steps in {info['seconds']} s, val loss {info['final_val_loss']:.4f}; wrote {out}")
-    return info
+    steps = args.steps or (state.steps if state is not None else 6000)
+    rank, world, device = _user_input("--device", init_distributed, args.device)   # torchrun: join its group
+    try:
+        torch.manual_seed(args.seed)
+        tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed, n_talks=args.talks, voice=args.voice)
+        va = SyntheticCoSpeech("val", cfg.skeleton, seed=args.data_seed)
+        model = DiffGesture(cfg).to(device)
+        try:
+            hist = train(model, tr, va, steps=steps, max_seconds=args.minutes * 60 if args.minutes else None,
+                         batch_size=args.batch_size, seed=args.seed, val_every=args.val_every,
+                         progress=not args.quiet, accumulate=args.accumulate, stop_at=args.stop_at, resume=state,
+                         amp=args.amp, **RECIPES[recipe])
+        except TrainSetupError as e:   # raised before the first step
+            raise UsageError(str(e)) from None
+        if rank != 0:   # one writer: process 0
+            return {}
+        info = {"command": " ".join(["python -m diffgesture_lite", *sys.argv[1:]]), "steps": hist["step"][-1],
+                "steps_planned": steps, "seconds": round(hist["seconds"], 1), "final_val_loss": hist["val_loss"][-1],
+                "seed": args.seed, "data_seed": args.data_seed, "batch_size": args.batch_size, "recipe": recipe,
+                "train_settings": RECIPES[recipe], "train_talks": len(tr.talks), "train_voice": args.voice,
+                "processes": world, "accumulate": args.accumulate, "device": device.type, "amp": args.amp,
+                "resumed_from": args.resume, "torch": torch.__version__, "threads": torch.get_num_threads()}
+        save_model(model, out, mean_dir=tr.mean_dir, info=info, overwrite=args.overwrite)
+        save_training_state(hist["state"], out, overwrite=args.overwrite)
+        (out / "history.json").write_text(json.dumps({k: hist[k] for k in ("val_step", "val_loss")} | {
+            "loss_every_50": [sum(hist["loss"][i:i + 50]) / len(hist["loss"][i:i + 50])
+                              for i in range(0, len(hist["loss"]), 50)]}))
+        print(f"trained {info['steps']} steps in {info['seconds']} s, val loss {info['final_val_loss']:.4f}; wrote {out}")
+        return info
+    finally:
+        if world > 1:
+            torch.distributed.destroy_process_group()
 
 
 def cmd_train_ae(args) -> dict:
@@ -135,12 +154,12 @@ def _render(path: Path, audio, dirs_list, titles, onsets, skeleton):
     return save_gif(anim, path, fps=FPS)
 
 
-def _generate(model, audio, sampling):
+def _generate(model, audio, sampling, windows: str = "sequential"):
     from .longseq import generate_long
     from .skeleton import normalize_dirs
 
     t = time.perf_counter()
-    poses = generate_long(model, audio, sampling=sampling)  # (T, C) model space
+    poses = generate_long(model, audio, sampling=sampling, windows=windows)  # (T, C) model space
     seconds = time.perf_counter() - t
     dirs = normalize_dirs(poses + model.mean_dir, model.cfg.skeleton).numpy()
     return dirs, seconds
@@ -161,7 +180,7 @@ def cmd_generate(args) -> dict:
         raise UsageError(f"{out} exists; pass --overwrite to replace it")
     audio = _user_input("--audio", load_audio, args.audio)
     model = _load(args.model)
-    dirs, seconds = _generate(model, audio, _sampling(args, model))
+    dirs, seconds = _generate(model, audio, _sampling(args, model), args.windows)
     sk = model.cfg.skeleton
     if out.suffix.lower() == ".npz":
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -258,9 +277,10 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     from .config import BACKBONES, PRESETS
     from .data import VOICES
+    from .longseq import GENERATE_WINDOWS, WINDOW_MODES
     from .resources import asset_path, results_path
     from .skeleton import SKELETONS
-    from .train import RECIPES
+    from .train import AMP_MODES, RECIPES
 
     p = _Parser(prog="diffgesture-lite", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -276,6 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--audio", required=True, help="any audio file librosa reads")
     g.add_argument("--out", required=True, help="OUT.gif or OUT.npz")
     g.add_argument("--overwrite", action="store_true")
+    g.add_argument("--windows", default=GENERATE_WINDOWS, choices=WINDOW_MODES,
+                   help="sequential: one 34-frame window after another (the paper's); parallel: all windows in "
+                        f"one batch, tied at every step (default {GENERATE_WINDOWS}; see longseq)")
     _add_sampling(g)
     g.set_defaults(func=cmd_generate)
 
@@ -294,11 +317,23 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--voice", default="plain", choices=VOICES,
                    help="training talks' voice: plain (the test split's) or varied (a voice drawn per talk)")
     t.add_argument("--out", required=True, help="checkpoint folder to write")
-    t.add_argument("--steps", type=_positive(int), default=6000, help="training steps")
+    t.add_argument("--steps", type=_positive(int), default=None,
+                   help="training steps, the length of the lr schedule (default 6000; with --resume the run's own)")
+    t.add_argument("--stop-at", type=_positive(int), default=None,
+                   help="end after this step, the lr schedule unchanged (continue later with --resume)")
+    t.add_argument("--resume", default=None, metavar="DIR",
+                   help="continue the run whose checkpoint is in DIR (the same options; --out must be new)")
     t.add_argument("--minutes", type=_positive(float), default=None, help="time budget (stops early)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--data-seed", type=int, default=0)
-    t.add_argument("--batch-size", type=_positive(int), default=32)
+    t.add_argument("--batch-size", type=_positive(int), default=32,
+                   help="the global batch, over all processes (torchrun) and --accumulate shards")
+    t.add_argument("--accumulate", type=_positive(int), default=1,
+                   help="shards per process whose gradients add up before each step (default 1)")
+    t.add_argument("--device", default="cpu", choices=("cpu", "cuda"),
+                   help="cpu (default) or cuda; under torchrun each process takes cuda:LOCAL_RANK")
+    t.add_argument("--amp", default=None, choices=AMP_MODES,
+                   help="bf16: bfloat16 autocast (CUDA only; refused on a CPU)")
     t.add_argument("--val-every", type=_positive(int), default=500)
     t.add_argument("--backbone", default="transformer", choices=BACKBONES)
     t.add_argument("--context", default="100", help="audio/text/speaker as 0/1 digits (Table 2), default 100")

@@ -4,6 +4,13 @@ A checkpoint is a folder holding ``model.safetensors`` (every tensor of the stat
 ``model.json`` (the ModelConfig, the variance schedule, the mean direction vector used to centre
 poses, the package version, the weights' SHA-256 and free-form training info). Loading checks the
 file's integrity and that the weights fit the config, and says what is wrong if not.
+
+A checkpoint folder can also hold the state of the run that made it, to continue it
+(:func:`save_training_state`, :func:`load_training_state`, ``train --resume``):
+``train_state.safetensors`` holds every tensor of a :class:`~diffgesture_lite.train.TrainState`
+(the live weights, Adam's moments and step counts, the EMA, the generators' states as uint8, the
+epoch order) and ``train_state.json`` the rest (step, settings, config, the optimizer's
+hyper-parameters, the history so far, the list of tensors and the file's SHA-256).
 """
 
 from __future__ import annotations
@@ -19,10 +26,13 @@ from .config import ModelConfig
 from .model import DiffGesture
 from .resources import DEFAULT_MODEL_PATH
 
-__all__ = ["save_model", "load_model", "CheckpointError", "DEFAULT_MODEL_PATH", "FORMAT"]
+__all__ = ["save_model", "load_model", "save_training_state", "load_training_state", "CheckpointError",
+           "DEFAULT_MODEL_PATH", "FORMAT", "STATE_FORMAT"]
 
 FORMAT = "diffgesture_lite/1"
+STATE_FORMAT = "diffgesture_lite/train_state/1"
 WEIGHTS, META = "model.safetensors", "model.json"
+STATE_TENSORS, STATE_META = "train_state.safetensors", "train_state.json"
 
 
 class CheckpointError(ValueError):
@@ -124,3 +134,106 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
     model.load_state_dict(state)
     model.meta = meta
     return model.to(device).eval()
+
+
+# ----------------------------------------------------------------------------------------------
+# the state of a training run
+# ----------------------------------------------------------------------------------------------
+
+
+def save_training_state(state, path: str | Path, overwrite: bool = False) -> Path:
+    """Write a :class:`~diffgesture_lite.train.TrainState` as ``path/train_state.safetensors`` and
+    ``path/train_state.json`` (beside a checkpoint, or alone); returns the folder. An existing
+    state is never replaced unless ``overwrite=True``."""
+    from safetensors.torch import save_file
+
+    from .train import TrainState
+
+    if not isinstance(state, TrainState):
+        raise CheckpointError(f"save_training_state needs a TrainState, got {type(state).__name__}")
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise CheckpointError(f"{path} exists and is not a folder")
+    if not overwrite and ((path / STATE_TENSORS).exists() or (path / STATE_META).exists()):
+        raise CheckpointError(f"{path} already holds a training state; pass overwrite=True to replace it")
+    tensors = {f"model/{k}": v for k, v in state.model.items()}
+    tensors |= {f"ema/{k}": v for k, v in (state.ema or {}).items()}
+    opt_scalars = {}
+    for i, st in state.optimizer["state"].items():
+        for k, v in st.items():
+            if isinstance(v, torch.Tensor):
+                tensors[f"optimizer/{i}/{k}"] = v
+            else:
+                opt_scalars.setdefault(str(i), {})[k] = v
+    tensors["rng/order"] = state.rng_order
+    tensors |= {f"rng/shard/{j}": g for j, g in enumerate(state.rng_shards)}
+    tensors["perm"] = state.perm
+    path.mkdir(parents=True, exist_ok=True)
+    save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(path / STATE_TENSORS),
+              metadata={"format": STATE_FORMAT})
+    meta = {
+        "format": STATE_FORMAT, "package_version": __version__,
+        "step": state.step, "steps": state.steps, "pos": state.pos, "settings": state.settings,
+        "config": state.config, "base_lrs": state.base_lrs, "ema_updates": state.ema_updates,
+        "optimizer_param_groups": state.optimizer["param_groups"], "optimizer_scalars": opt_scalars,
+        "n_shards": len(state.rng_shards), "has_ema": state.ema is not None,
+        "tensors": sorted(tensors), "tensors_sha256": _sha256(path / STATE_TENSORS),
+        "history": state.history,
+    }
+    (path / STATE_META).write_text(json.dumps(meta, indent=1))
+    return path
+
+
+def load_training_state(path: str | Path):
+    """The :class:`~diffgesture_lite.train.TrainState` in ``path``, or a CheckpointError saying
+    what is missing, truncated or corrupt. (Whether it fits a model and a run is checked by
+    ``train(..., resume=state)`` before its first step.)"""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    from .train import TrainState
+
+    path = Path(path)
+    if not path.is_dir():
+        raise CheckpointError(f"no checkpoint folder at {path}")
+    for f in (STATE_TENSORS, STATE_META):
+        if not (path / f).is_file():
+            raise CheckpointError(f"{path} holds no training state to resume from (missing {f}; a run writes "
+                                  "it with its checkpoint)")
+    try:
+        meta = json.loads((path / STATE_META).read_text())
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{path / STATE_META} is not valid JSON ({e})") from e
+    if not isinstance(meta, dict) or meta.get("format") != STATE_FORMAT:
+        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise CheckpointError(f"{path / STATE_META}: unknown format {got!r}, expected {STATE_FORMAT!r}")
+    if meta.get("tensors_sha256") != _sha256(path / STATE_TENSORS):
+        raise CheckpointError(f"{path / STATE_TENSORS} does not match the SHA-256 in {STATE_META}: "
+                              "truncated or modified")
+    try:
+        t = load_file(str(path / STATE_TENSORS))
+    except (SafetensorError, OSError) as e:
+        raise CheckpointError(f"{path / STATE_TENSORS} cannot be read as safetensors ({e})") from e
+    missing = sorted(set(meta.get("tensors", [])) - set(t))
+    if missing:
+        raise CheckpointError(f"{path / STATE_TENSORS} is truncated: missing {missing[:5]}")
+    try:
+        opt_state: dict = {}
+        for k, v in t.items():
+            if k.startswith("optimizer/"):
+                _, i, name = k.split("/", 2)
+                opt_state.setdefault(int(i), {})[name] = v
+        for i, scalars in meta["optimizer_scalars"].items():
+            opt_state.setdefault(int(i), {}).update(scalars)
+        n_shards = int(meta["n_shards"])
+        return TrainState(
+            step=int(meta["step"]), steps=int(meta["steps"]), settings=meta["settings"], config=meta["config"],
+            model={k[6:]: v for k, v in t.items() if k.startswith("model/")},
+            optimizer={"state": dict(sorted(opt_state.items())), "param_groups": meta["optimizer_param_groups"]},
+            base_lrs=[float(x) for x in meta["base_lrs"]], rng_order=t["rng/order"],
+            rng_shards=[t[f"rng/shard/{j}"] for j in range(n_shards)], perm=t["perm"], pos=int(meta["pos"]),
+            history=meta["history"],
+            ema={k[4:]: v for k, v in t.items() if k.startswith("ema/")} if meta["has_ema"] else None,
+            ema_updates=int(meta["ema_updates"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{path / STATE_META} is incomplete ({type(e).__name__}: {e})") from e

@@ -1,9 +1,24 @@
-"""Long-sequence generation: gestures for audio of any length (the authors' test script).
+"""Long-sequence generation: gestures for audio of any length, one window after another or all at once.
 
-The audio is cut into 34-frame windows with stride 30. Each window is generated with the last
-4 generated frames of the previous window as its seed poses (the first window is seeded by a
-given pose, or the mean pose, i.e. zeros in model space), and the 4 overlapping frames are
-cross-faded linearly from the previous window into the new one.
+The audio is cut into 34-frame windows with stride 30, so consecutive windows share 4 frames,
+the seed poses of the later one. Two ways to fill them (``windows=``, names in
+:data:`WINDOW_MODES`):
+
+* ``"sequential"`` (the authors' test script, the paper's reference): each window is sampled on
+  its own, seeded by the last 4 generated frames of the previous window (the first window by a
+  given pose, or the mean pose, i.e. zeros in model space);
+* ``"parallel"`` (beyond the paper, after EDGE's long-form sampling, Tseng et al. 2023): all
+  windows are denoised as one batch, and before every reverse step x_t -> x_{t-1} the windows
+  are tied to their neighbours: window w+1's first 4 frames of x_t are replaced by window w's
+  last 4 (the frames they share in the talk), and window w+1's seed poses are window w's
+  current estimate of those frames, x0_hat = (x_t - sqrt(1 - alphabar_t) eps) / sqrt(alphabar_t)
+  from the previous step (the mean pose before the first). Every sampler, noise strategy and
+  guidance scale of :class:`~diffgesture_lite.sampling.SamplingConfig` runs unchanged, on a
+  batch of W windows instead of W chains of one.
+
+In both, the 4 overlapping frames of the result are cross-faded linearly from the earlier window
+into the later one. :func:`seam_jerk` measures how well the seams join (jerk in the frames around
+each seam against jerk elsewhere); ``benchmarks/longseq_parallel.py`` compares the two modes.
 
 Reading audio files (:func:`load_audio`, :func:`check_audio`) lives here too: long sequences are
 where a user's own recording enters the package, and the command line and the explorer's
@@ -18,12 +33,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .clip import AUDIO_LEN, FPS, N_POSES, SR
+from .clip import AUDIO_LEN, FPS, N_POSES, N_PRE_POSES, SR
+from .diffusion import ddim_sample, ddpm_sample
 from .sampling import SamplingConfig
 
-__all__ = ["load_audio", "check_audio", "generate_long", "LONG_STRIDE"]
+__all__ = ["load_audio", "check_audio", "generate_long", "seam_jerk", "window_starts", "check_windows",
+           "LONG_STRIDE", "WINDOW_MODES", "GENERATE_WINDOWS", "PARALLEL_WINDOW_BATCH"]
 
 LONG_STRIDE = 30
+WINDOW_MODES = ("sequential", "parallel")
+GENERATE_WINDOWS = "parallel"  # the command line's default (benchmarks/longseq_parallel.py)
+PARALLEL_WINDOW_BATCH = 16   # windows per denoiser call in parallel mode (32 rows with guidance)
 
 
 def check_audio(audio, what: str = "audio") -> np.ndarray:
@@ -64,18 +84,38 @@ def _n_windows(n_frames: int) -> int:
     return 1 + max(0, int(np.ceil((n_frames - N_POSES) / LONG_STRIDE)))
 
 
+def window_starts(n_frames: int) -> list[int]:
+    """The first frame of every window :func:`generate_long` uses for a talk of ``n_frames``."""
+    return [w * LONG_STRIDE for w in range(_n_windows(max(N_POSES, int(n_frames))))]
+
+
+def check_windows(windows: str) -> str:
+    """A name in :data:`WINDOW_MODES`, or a ValueError."""
+    if windows not in WINDOW_MODES:
+        raise ValueError(f"unknown window mode {windows!r}; expected one of {WINDOW_MODES}")
+    return windows
+
+
 @torch.no_grad()
 def generate_long(model, audio, seed_pose: torch.Tensor | None = None, words: torch.Tensor | None = None,
                   speaker: int | None = None, generator: torch.Generator | None = None,
-                  sampling: SamplingConfig | None = None, **overrides) -> torch.Tensor:
+                  sampling: SamplingConfig | None = None, windows: str = "sequential",
+                  window_batch: int = PARALLEL_WINDOW_BATCH, **overrides) -> torch.Tensor:
     """Gestures (T, pose_dim) in model space (mean-subtracted) for a 16 kHz waveform of any length.
 
     T = floor(seconds * 15) (at least one 34-frame window). ``seed_pose`` (pose_dim,) or
     (4, pose_dim) seeds the first window; ``words`` (T,) and ``speaker`` are needed only by models
     that use text or speaker context. ``sampling`` (a :class:`SamplingConfig`) and its fields as
     keywords choose the sampler, as for :meth:`DiffGesture.sample`; one generator (``generator``,
-    else one seeded with ``sampling.seed``) runs through all windows.
+    else one seeded with ``sampling.seed``) runs through all windows. ``windows`` is
+    ``"sequential"`` (the paper's: one window after another) or ``"parallel"`` (all windows in
+    one batch, tied at every reverse step; see the module docstring), whose denoiser calls take
+    ``window_batch`` windows each (16 is fastest on a CPU, where larger calls fall out of the
+    cache; on a GPU give all of them).
     """
+    check_windows(windows)
+    if isinstance(window_batch, bool) or not isinstance(window_batch, (int, np.integer)) or window_batch < 1:
+        raise ValueError(f"window_batch must be a positive integer, got {window_batch!r}")
     cfg = model.cfg
     n_pre, N, C = cfg.n_pre_poses, cfg.n_poses, cfg.pose_dim
     s = SamplingConfig.build(sampling, **overrides)
@@ -101,21 +141,109 @@ def generate_long(model, audio, seed_pose: torch.Tensor | None = None, words: to
         if words.ndim != 1 or words.shape[0] < T:
             raise ValueError(f"words must be one token per frame, (T >= {T},), got {tuple(words.shape)}")
         words = torch.nn.functional.pad(words, (0, total - T))
-    spk = None if speaker is None else torch.tensor([int(speaker)], device=device)
     g = generator if generator is not None else s.generator(device)
-    out = torch.zeros(total, C)
-    fade = torch.linspace(0, 1, n_pre + 2)[1:-1, None]  # (4, 1): weights of the new window
     seed = seed.to(device)
-    for w in range(n_win):
-        f0 = w * LONG_STRIDE                             # the window's first frame
-        a0 = int(round(f0 * SR / FPS))
-        batch = {"poses": seed[None], "audio": torch.from_numpy(a[a0:a0 + AUDIO_LEN])[None].to(device),
-                 "words": None if words is None else words[None, f0:f0 + N].to(device), "speaker": spk}
-        x = model.sample(batch=batch, sampling=s, generator=g)[0].cpu()  # (N, C)
+    starts = [w * LONG_STRIDE for w in range(n_win)]
+    clips = [{"audio": torch.from_numpy(a[int(round(f0 * SR / FPS)):][:AUDIO_LEN]),
+              "words": None if words is None else words[f0:f0 + N]} for f0 in starts]
+    if windows == "parallel":
+        x = _sample_parallel(model, clips, seed, speaker, s, g, window_batch)  # (W, N, C)
+    else:
+        spk = None if speaker is None else torch.tensor([int(speaker)], device=device)
+        x = []
+        for clip in clips:
+            batch = {"poses": seed[None], "audio": clip["audio"][None].to(device),
+                     "words": None if clip["words"] is None else clip["words"][None].to(device), "speaker": spk}
+            x.append(model.sample(batch=batch, sampling=s, generator=g)[0].cpu())  # (N, C)
+            seed = x[-1][-n_pre:].to(device)  # the last 4 generated frames seed the next window
+    return _stitch(x, starts, n_pre)[:T]
+
+
+def _stitch(windows, starts: list[int], n_pre: int) -> torch.Tensor:
+    """Windows (N, C) at ``starts`` -> one (total, C) sequence, the overlaps cross-faded linearly."""
+    N, C = windows[0].shape
+    out = torch.zeros(starts[-1] + N, C)
+    fade = torch.linspace(0, 1, n_pre + 2)[1:-1, None]  # (4, 1): weights of the later window
+    for w, (f0, x) in enumerate(zip(starts, windows)):
+        x = x.cpu()
         if w == 0:
             out[:N] = x
         else:
             out[f0:f0 + n_pre] = (1 - fade) * out[f0:f0 + n_pre] + fade * x[:n_pre]  # cross-fade the overlap
             out[f0 + n_pre:f0 + N] = x[n_pre:]
-        seed = x[-n_pre:].to(device)  # the last 4 generated frames seed the next window
-    return out[:T]
+    return out
+
+
+def _sample_parallel(model, clips: list[dict], seed: torch.Tensor, speaker, sampling: SamplingConfig,
+                     generator: torch.Generator, window_batch: int) -> torch.Tensor:
+    """All W windows denoised as one batch, tied at every step (the module docstring). -> (W, N, C).
+
+    ``seed`` (n_pre, C) mean-subtracted seeds window 0; the others are seeded by their left
+    neighbour's x0_hat of the shared frames, refreshed at every step. The denoiser sees
+    ``window_batch`` windows per call (all windows still take each step together).
+    """
+    cfg = model.cfg
+    n_pre, N, C = cfg.n_pre_poses, cfg.n_poses, cfg.pose_dim
+    W, S = len(clips), LONG_STRIDE
+    s = model.resolve_sampling(sampling)
+    sched = model.schedule
+    device = model.null_context.device
+    was_training = model.training
+    model.eval()
+    try:
+        seeds = model.normalize(seed).expand(W, n_pre, C).clone()                  # (W, n_pre, C) diffusion space
+        batch = {"poses": seeds, "audio": torch.stack([c["audio"] for c in clips]).to(device),  # (W, 36267)
+                 "words": None if clips[0]["words"] is None else torch.stack([c["words"] for c in clips]).to(device),
+                 "speaker": None if speaker is None else torch.full((W,), int(speaker), device=device)}
+        rest = model.batch_context(batch)[..., C + 1:]     # (W, N, ctx_dim - C - 1): audio, text, speaker
+        guidance = s.guidance
+
+        def eps_fn(x: torch.Tensor, t: int) -> torch.Tensor:
+            # tie x_t: window w+1's first n_pre frames are window w's frames S..S+n_pre (in place,
+            # so that the sampler steps from the tied state)
+            x[1:, :n_pre] = x[:-1, S:S + n_pre]
+            ctx = torch.cat([model.seed_channel(seeds), rest], -1)          # (W, N, ctx_dim)
+            eps = torch.cat([model.guided_eps_fn(ctx[i:i + window_batch], guidance)(x[i:i + window_batch], t)
+                             for i in range(0, W, window_batch)])         # (W, N, C)
+            # x0_hat = (x_t - sqrt(1 - alphabar_t) eps) / sqrt(alphabar_t): the next step's seeds
+            x0_hat = (x - sched.sqrt_one_minus_alpha_bars[t] * eps) / sched.sqrt_alpha_bars[t]
+            seeds[1:] = x0_hat[:-1, S:S + n_pre]
+            return eps
+
+        kw = dict(strategy=s.make_strategy(sched.num_steps), generator=generator, device=device)
+        shape = (W, N, C)
+        if s.sampler == "ddpm":
+            x = ddpm_sample(eps_fn, sched, shape, **kw)
+        else:
+            x = ddim_sample(eps_fn, sched, shape, steps=s.ddim_steps, eta=s.eta, **kw)
+        return model.denormalize(x).cpu()
+    finally:
+        model.train(was_training)
+
+
+def seam_jerk(dirs, skeleton="ted_gesture", n_pre: int = N_PRE_POSES) -> dict:
+    """How smoothly the windows of a long sequence join: jerk at the seams against jerk elsewhere.
+
+    ``dirs`` (T, C): unit direction vectors of a talk from :func:`generate_long`. The jerk of frame
+    i is the third difference of the joint positions over frames i..i+3 (units / s^3, the norm per
+    joint, mean over joints). A jerk sample is at a seam when its four frames touch a seam's
+    overlap (frames f..f+n_pre-1 of a window starting at f > 0) or the frame just before or after
+    it, where a step between two windows would show. Returns ``seam`` and ``elsewhere`` (mean
+    jerks), ``ratio`` (seam / elsewhere: about 1 when the seams do not show) and ``n_seams``.
+    """
+    from .skeleton import dirs_to_joints, get_skeleton
+
+    d = dirs.detach().cpu().numpy() if isinstance(dirs, torch.Tensor) else np.asarray(dirs)
+    if d.ndim != 2:
+        raise ValueError(f"dirs must be one talk (T, pose_dim), got shape {d.shape}")
+    T = len(d)
+    starts = [f for f in window_starts(T)[1:] if f + n_pre <= T]
+    if not starts or T < 8:
+        raise ValueError(f"seam_jerk needs a talk with at least one seam (T >= {N_POSES + n_pre}), got T={T}")
+    j = dirs_to_joints(d, get_skeleton(skeleton))                       # (T, J, 3)
+    jerk = np.linalg.norm(np.diff(j, n=3, axis=0), axis=-1).mean(-1) * FPS ** 3   # (T - 3,)
+    at_seam = np.zeros(len(jerk), bool)
+    for f in starts:   # sample i covers frames i..i+3; it touches f-1..f+n_pre iff f-4 <= i <= f+n_pre
+        at_seam[max(0, f - 4):f + n_pre + 1] = True
+    seam, elsewhere = float(jerk[at_seam].mean()), float(jerk[~at_seam].mean())
+    return {"seam": seam, "elsewhere": elsewhere, "ratio": seam / elsewhere, "n_seams": len(starts)}

@@ -1,4 +1,4 @@
-"""Training DiffGesture on the synthetic talks, on a CPU.
+"""Training DiffGesture on the synthetic talks: on a CPU, a GPU, or several processes at once.
 
 The authors' optimiser: Adam, lr 5e-4, betas (0.5, 0.999), gradient-norm clip 10, constant lr
 (batch 128 and 500 epochs on TED; here a step count and/or a time budget, batch 32 by default).
@@ -16,26 +16,61 @@ The course's recipe for the tiny model (:data:`RECIPES`) adds, beyond the paper,
   dominated by its first, untrained weights;
 * ``t_per_clip`` noise levels per clip (see :meth:`DiffGesture.loss`);
 * ``augment``: :class:`~diffgesture_lite.augment.AudioAugment` on every batch's audio.
+
+Several processes, shards, resuming (beyond the paper's single GPU)
+-----------------------------------------------------------------
+Under ``torchrun --nproc_per_node=N`` (after :func:`init_distributed`, which the command line
+calls) the same :func:`train` wraps the model in DistributedDataParallel (gloo on CPUs, NCCL on
+GPUs). ``batch_size`` is always the *global* batch: it is cut into ``S = processes x accumulate``
+equal shards, and process r computes shards ``r * accumulate .. (r + 1) * accumulate - 1`` of every
+step's batch (``accumulate`` > 1 adds their gradients before the step, as a smaller GPU needs for
+the paper's batch 128). Every process draws the same epoch order from a generator seeded with
+``seed``; shard j draws its t, noise, null-context and augmentation from its own generator,
+seeded from ``(seed, j)``. The result depends on S, not on how the shards are spread over
+processes: 2 processes x 1 shard equal 1 process x 2 shards to float rounding. The audio
+encoder's BatchNorm normalises each shard by its own statistics (as each process does without
+SyncBatchNorm), and its running statistics are the mean over the shards after every step.
+With S = 1 one generator gives the order and the draws, as before these options existed.
+
+:func:`train` returns the run's :class:`TrainState` in ``history["state"]`` (live weights,
+Adam's moments, the EMA, every generator, the epoch order and the history so far);
+:func:`~diffgesture_lite.checkpoint.save_training_state` writes it beside a checkpoint and
+``train(..., resume=state)`` continues the run so that 500 + 500 steps equal 1000 (``stop_at``
+ends a run early without changing its lr schedule). ``amp="bf16"`` trains under bfloat16
+autocast on CUDA; on a CPU it is refused.
 """
 
 from __future__ import annotations
 
+import contextlib
+import inspect
 import math
+import os
 import time
+from dataclasses import dataclass, field
 
+import numpy as np
 import torch
+import torch.distributed as dist
 
 from .augment import AudioAugment
 from .data import SyntheticCoSpeech
 from .model import DiffGesture
 
-__all__ = ["train", "validation_loss", "make_optimizer", "lr_factor", "RECIPES"]
+__all__ = ["train", "validation_loss", "make_optimizer", "lr_factor", "RECIPES", "TrainState", "TrainSetupError",
+           "init_distributed", "shard_seed", "AMP_MODES"]
 
 # training settings of the two recipes (the model-side half lives in config.COURSE_RECIPE)
 RECIPES: dict[str, dict] = {
     "paper": dict(warmup_steps=0, final_lr_ratio=1.0, ema_decay=0.0, t_per_clip=1, augment=False),
     "course": dict(warmup_steps=200, final_lr_ratio=0.05, ema_decay=0.0, t_per_clip=4, augment=True),
 }
+AMP_MODES = ("bf16",)
+
+
+class TrainSetupError(ValueError):
+    """A run that cannot start: a bad argument, or a state that cannot continue this run. Raised
+    before the first step (the command line reports it as the user's mistake)."""
 
 
 def make_optimizer(model: DiffGesture, lr: float = 5e-4) -> torch.optim.Adam:
@@ -94,84 +129,355 @@ class _EMA:
         model.load_state_dict(self.shadow)
 
 
+# ----------------------------------------------------------------------------------------------
+# several processes
+# ----------------------------------------------------------------------------------------------
+
+
+def init_distributed(device: str | torch.device = "cpu") -> tuple[int, int, torch.device]:
+    """Join the process group that ``torchrun`` describes in the environment, if it does.
+
+    Returns ``(rank, world_size, device)``. Under torchrun (``WORLD_SIZE`` set) the group is
+    started once with NCCL for ``device="cuda"`` (each process on ``cuda:LOCAL_RANK``) or gloo
+    for ``"cpu"``; without it nothing is started and the answer is ``(0, 1, device)``. CUDA is used
+    only when asked for, and asking for it without a GPU is a ValueError.
+    """
+    device = torch.device(device)
+    if device.type not in ("cpu", "cuda"):
+        raise TrainSetupError(f"device must be 'cpu' or 'cuda', got {str(device)!r}")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise TrainSetupError("device 'cuda' was asked for, but torch sees no CUDA GPU here")
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, device
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    if device.type == "cuda":
+        device = torch.device("cuda", local)
+        torch.cuda.set_device(device)
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return dist.get_rank(), dist.get_world_size(), device
+
+
+def _process_group() -> tuple[int, int]:
+    """(rank, world size) of the running process group, (0, 1) without one."""
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def shard_seed(seed: int, shard: int) -> int:
+    """The seed of shard ``shard``'s generator in a run seeded with ``seed`` (S > 1 shards)."""
+    return int(np.random.SeedSequence([int(seed), int(shard)]).generate_state(1)[0])
+
+
+class _LossModule(torch.nn.Module):
+    """DiffGesture.loss as a forward, so that DistributedDataParallel sees the computation."""
+
+    def __init__(self, model: DiffGesture):
+        super().__init__()
+        self.model = model
+
+    def forward(self, batch: dict, generator: torch.Generator, t_per_clip: int) -> torch.Tensor:
+        return self.model.loss(batch, generator=generator, t_per_clip=t_per_clip)
+
+
+def _running_stats(model: torch.nn.Module) -> list[torch.Tensor]:
+    """The BatchNorm running means and variances: the buffers a training forward changes."""
+    out = []
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.track_running_stats:
+            out += [m.running_mean, m.running_var]
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# the state of a run, to continue it
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainState:
+    """Everything a run needs to continue exactly where it stopped (see the module docstring).
+
+    ``settings`` are the run's training settings, which a continuation must repeat; ``config`` is
+    the model's :class:`~diffgesture_lite.config.ModelConfig` as a dict. Tensors live on the CPU.
+    """
+
+    step: int                            # steps done
+    steps: int                           # the run's planned steps: the length of its lr schedule
+    settings: dict                       # batch_size, lr, seed, shards, ... (must match to resume)
+    config: dict                         # the model's ModelConfig.to_dict()
+    model: dict                          # live weights and buffers (the EMA's are in ``ema``)
+    optimizer: dict                      # the optimizer's state_dict()
+    base_lrs: list                       # each parameter group's lr before the schedule's factor
+    rng_order: torch.Tensor              # state of the epoch-order generator (uint8)
+    rng_shards: list                     # state of every shard's generator (uint8), shard 0 first
+    perm: torch.Tensor                   # the current epoch's order (int64) ...
+    pos: int                             # ... and how far into it the run is
+    history: dict = field(default_factory=dict)   # step, loss, lr, grad_norm, val_step, val_loss
+    ema: dict | None = None              # the EMA's weights and buffers, with ema_decay > 0
+    ema_updates: int = 0
+
+
+def _settings(batch_size, lr, grad_clip, seed, warmup_steps, final_lr_ratio, ema_decay, t_per_clip, aug,
+              shards, train_ds) -> dict:
+    from dataclasses import asdict
+
+    return {"batch_size": int(batch_size), "lr": float(lr), "grad_clip": float(grad_clip), "seed": int(seed),
+            "warmup_steps": int(warmup_steps), "final_lr_ratio": float(final_lr_ratio),
+            "ema_decay": float(ema_decay), "t_per_clip": int(t_per_clip),
+            "augment": None if aug is None else {k: list(v) if isinstance(v, tuple) else v
+                                                 for k, v in asdict(aug).items()},
+            "shards": int(shards), "train_windows": len(train_ds),
+            # the training poses' mean square, to 6 digits: another data seed or talk set shows here
+            "train_poses_ms": float(f"{float(train_ds.poses.double().square().mean()):.6g}")}
+
+
+def _check_resume(state: TrainState, model: DiffGesture, settings: dict, steps: int) -> None:
+    """A ValueError, before any step, if ``state`` cannot continue this run exactly."""
+    if not isinstance(state, TrainState):
+        raise TrainSetupError(f"resume must be a TrainState (load one with load_training_state), got {type(state).__name__}")
+    if state.config != model.cfg.to_dict():
+        diff = sorted(k for k in set(state.config) | set(model.cfg.to_dict())
+                      if state.config.get(k) != model.cfg.to_dict().get(k))
+        raise TrainSetupError("the training state is of another model config: "
+                         + ", ".join(f"{k} {state.config.get(k)!r} there, {model.cfg.to_dict().get(k)!r} here"
+                                     for k in diff[:6]))
+    diff = [k for k in settings if state.settings.get(k) != settings[k]]
+    if diff:
+        hint = ("; processes x accumulate must give the same number of shards"
+                if "shards" in diff and "batch_size" not in diff else "")
+        raise TrainSetupError("resuming continues the same run, but its settings differ: "
+                         + ", ".join(f"{k} {state.settings.get(k)!r} there, {settings[k]!r} here" for k in diff)
+                         + hint)
+    if steps <= state.step:
+        raise TrainSetupError(f"the training state has done {state.step} steps already; steps must be larger, got {steps}")
+    if steps != state.steps and settings["final_lr_ratio"] != 1.0:
+        raise TrainSetupError(f"the run's lr schedule decays over {state.steps} steps, so it continues to step "
+                         f"{state.steps}, got steps={steps} (start a new run to train longer)")
+    own = model.state_dict()
+    bad = sorted(set(own) ^ set(state.model)) + sorted(k for k in set(own) & set(state.model)
+                                                       if own[k].shape != state.model[k].shape)
+    if bad:
+        raise TrainSetupError(f"the training state's weights do not fit the model: {bad[:5]}")
+    params = list(model.parameters())
+    opt_state = state.optimizer.get("state", {})
+    groups = state.optimizer.get("param_groups", [])
+    if sum(len(g["params"]) for g in groups) != len(params):
+        raise TrainSetupError(f"the optimizer state holds {sum(len(g['params']) for g in groups)} parameters, "
+                         f"the model has {len(params)}")
+    for i, st in opt_state.items():
+        for k, v in st.items():
+            if isinstance(v, torch.Tensor) and v.ndim and v.shape != params[int(i)].shape:
+                raise TrainSetupError(f"optimizer state {k} of parameter {i} has shape {tuple(v.shape)}, "
+                                 f"the parameter {tuple(params[int(i)].shape)}")
+    if settings["ema_decay"] > 0 and (state.ema is None or set(state.ema) != set(own)):
+        raise TrainSetupError("the run averages weights (ema_decay > 0), but the training state holds no "
+                              "complete EMA of them")
+    if len(state.rng_shards) != settings["shards"]:
+        raise TrainSetupError(f"the training state holds {len(state.rng_shards)} shard generators, "
+                         f"the run has {settings['shards']} shards")
+
+
+def _gather_states(gens: list[torch.Generator], device: torch.device, world: int) -> list[torch.Tensor]:
+    """Every shard's generator state (uint8, CPU), from all processes, shard 0 first."""
+    mine = [g.get_state() for g in gens]
+    if world == 1:
+        return mine
+    out = []
+    for st in mine:   # all processes hold the same number of shards, of the same kind
+        parts = [torch.empty_like(st, device=device) for _ in range(world)]
+        dist.all_gather(parts, st.to(device))
+        out.append([p.cpu() for p in parts])
+    return [out[a][r] for r in range(world) for a in range(len(mine))]   # shard j = r * A + a
+
+
+# ----------------------------------------------------------------------------------------------
+# the loop
+# ----------------------------------------------------------------------------------------------
+
+
 def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSpeech | None = None,
           steps: int = 1000, max_seconds: float | None = None, batch_size: int = 32, lr: float = 5e-4,
           grad_clip: float = 10.0, seed: int = 0, val_every: int = 200, progress: bool = True,
           optimizer: torch.optim.Optimizer | None = None, warmup_steps: int = 0,
           final_lr_ratio: float = 1.0, ema_decay: float = 0.0, t_per_clip: int = 1,
-          augment: bool | AudioAugment = False) -> dict:
+          augment: bool | AudioAugment = False, accumulate: int = 1, stop_at: int | None = None,
+          resume: TrainState | None = None, amp: str | None = None) -> dict:
     """Train for ``steps`` steps or ``max_seconds`` seconds, whichever ends first.
 
     The defaults are the paper's recipe; ``**RECIPES["course"]`` gives the course's. The model's
     pose statistics (mean, and the scale if ``cfg.standardize``) are set from ``train_ds``. With
     ``ema_decay`` the model ends holding the averaged weights. Returns the history: ``step``,
-    ``loss`` (every step), ``lr``, ``val_step``/``val_loss`` (every ``val_every`` steps and at the
-    end, of the live weights), ``seconds``, ``steps_per_second``.
+    ``loss`` (every step, the mean over the global batch), ``lr``, ``grad_norm``,
+    ``val_step``/``val_loss`` (every ``val_every`` steps and at the end, of the live weights; on
+    process 0 only), ``seconds``, ``steps_per_second`` (of this call), and ``state``, the
+    :class:`TrainState` to continue from.
+
+    ``batch_size`` is the global batch, cut into ``processes x accumulate`` shards (see the
+    module docstring); ``stop_at`` ends the run after that step (the lr schedule still spans
+    ``steps``); ``resume`` continues a :class:`TrainState` (``steps`` then runs on to the planned
+    total; the settings must be the run's); ``amp="bf16"`` trains under bfloat16 autocast on
+    CUDA. Every check is made before the first step; only process 0 shows progress.
     """
     from tqdm.auto import tqdm
 
+    rank, world = _process_group()
     if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
+        raise TrainSetupError(f"steps must be >= 1, got {steps}")
     if max_seconds is not None and max_seconds <= 0:
-        raise ValueError(f"max_seconds must be > 0, got {max_seconds}")
+        raise TrainSetupError(f"max_seconds must be > 0, got {max_seconds}")
     if batch_size < 1 or batch_size > len(train_ds):
-        raise ValueError(f"batch_size must be in 1..{len(train_ds)} (the training windows), got {batch_size}")
+        raise TrainSetupError(f"batch_size must be in 1..{len(train_ds)} (the training windows), got {batch_size}")
+    if isinstance(accumulate, bool) or not isinstance(accumulate, int) or accumulate < 1:
+        raise TrainSetupError(f"accumulate must be a positive integer, got {accumulate!r}")
+    shards = world * accumulate
+    if batch_size % shards:
+        raise TrainSetupError(f"the global batch {batch_size} must split into {world} process(es) x {accumulate} "
+                         f"accumulated shard(s) = {shards} equal shards; {shards} does not divide {batch_size}")
+    if stop_at is not None and not 1 <= stop_at <= steps:
+        raise TrainSetupError(f"stop_at must be a step in 1..{steps}, got {stop_at}")
     if model.cfg.pose_dim != train_ds.skeleton.pose_dim:
-        raise ValueError(f"model pose_dim {model.cfg.pose_dim} does not match the data's {train_ds.skeleton.pose_dim}")
+        raise TrainSetupError(f"model pose_dim {model.cfg.pose_dim} does not match the data's {train_ds.skeleton.pose_dim}")
     if warmup_steps < 0 or not 0 < final_lr_ratio <= 1:
-        raise ValueError(f"need warmup_steps >= 0 and 0 < final_lr_ratio <= 1, got {warmup_steps}, {final_lr_ratio}")
+        raise TrainSetupError(f"need warmup_steps >= 0 and 0 < final_lr_ratio <= 1, got {warmup_steps}, {final_lr_ratio}")
     if not 0 <= ema_decay < 1:
-        raise ValueError(f"ema_decay must be in [0, 1), got {ema_decay}")
+        raise TrainSetupError(f"ema_decay must be in [0, 1), got {ema_decay}")
     device = model.null_context.device  # CUDA only if the caller moved the model there
-    g = torch.Generator().manual_seed(seed)  # batch order, and on a CPU also t, noise and null-context draws
-    g_dev = g if device.type == "cpu" else torch.Generator(device=device).manual_seed(seed + 1)
+    if amp is not None and amp not in AMP_MODES:
+        raise TrainSetupError(f"unknown mixed-precision mode {amp!r}; expected one of {AMP_MODES} or None")
+    if amp is not None and device.type != "cuda":
+        raise TrainSetupError(f"amp={amp!r} (bfloat16 autocast) is for a CUDA GPU, and the model is on {device.type}; "
+                         "train on a GPU or leave amp out (float32)")
     aug = AudioAugment() if augment is True else (augment or None)
+    b = batch_size // shards                               # one shard's windows
+    settings = _settings(batch_size, lr, grad_clip, seed, warmup_steps, final_lr_ratio, ema_decay, t_per_clip,
+                         aug, shards, train_ds)
+    if resume is not None:
+        if optimizer is not None:
+            raise TrainSetupError("resume restores the run's own Adam; do not pass optimizer= with it")
+        _check_resume(resume, model, settings, steps)
+    if stop_at is not None and resume is not None and stop_at <= resume.step:
+        raise TrainSetupError(f"stop_at must come after the resumed step {resume.step}, got {stop_at}")
+
+    # generators: the epoch order (the same in every process) and one per shard of this process
+    g_order = torch.Generator().manual_seed(seed)
+    mine = range(rank * accumulate, (rank + 1) * accumulate)           # this process's shards
+    if shards == 1:   # as before shards existed: one generator on a CPU, a second on a GPU
+        gens = [g_order if device.type == "cpu" else torch.Generator(device=device).manual_seed(seed + 1)]
+    else:
+        gens = [torch.Generator(device=device).manual_seed(shard_seed(seed, j)) for j in mine]
     opt = optimizer or make_optimizer(model, lr)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: lr_factor(k, steps, warmup_steps, final_lr_ratio))
     model.set_pose_statistics(train_ds.mean_dir, train_ds.poses)
     model.to(device)
     ema = _EMA(model, ema_decay) if ema_decay > 0 else None
     hist = {"step": [], "loss": [], "lr": [], "val_step": [], "val_loss": [], "grad_norm": []}
+    done = 0
+    if resume is not None:
+        model.load_state_dict(resume.model)
+        opt.load_state_dict(resume.optimizer)
+        base_lrs = list(resume.base_lrs)
+        if ema is not None:
+            ema.shadow = {k: v.to(device).clone() for k, v in resume.ema.items()}
+            ema.updates = resume.ema_updates
+        g_order.set_state(resume.rng_order)
+        for g, j in zip(gens, mine):
+            if g is not g_order:
+                g.set_state(resume.rng_shards[j])
+        perm, pos, done = resume.perm.clone(), resume.pos, resume.step
+        hist = {k: list(resume.history.get(k, [])) for k in hist}
+    else:
+        base_lrs = [group["lr"] for group in opt.param_groups]
+        perm, pos = torch.randperm(len(train_ds), generator=g_order), 0
+    net = _LossModule(model)
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        # buffers are not broadcast from process 0 at every forward: the BatchNorm statistics are
+        # averaged over the shards below (the keyword's name changed in torch 2.14)
+        no_sync = ({"forward_sync_buffers": False} if "forward_sync_buffers" in
+                   inspect.signature(DistributedDataParallel.__init__).parameters else {"broadcast_buffers": False})
+        net = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None, **no_sync)
+    autocast = (lambda: torch.autocast("cuda", dtype=torch.bfloat16)) if amp == "bf16" else contextlib.nullcontext
     model.train()
     t_start = time.perf_counter()
-    perm, pos = torch.randperm(len(train_ds), generator=g), 0
-    bar = tqdm(total=steps, disable=not progress, desc="train", leave=True)
-    step = 0
-    for step in range(1, steps + 1):
+    bar = tqdm(total=steps, initial=done, disable=not progress or rank != 0, desc="train", leave=True)
+    last = stop_at if stop_at is not None else steps
+    step = done
+    for step in range(done + 1, last + 1):
         if pos + batch_size > len(perm):  # a new epoch
-            perm, pos = torch.randperm(len(train_ds), generator=g), 0
+            perm, pos = torch.randperm(len(train_ds), generator=g_order), 0
         idx = perm[pos:pos + batch_size]
         pos += batch_size
-        batch = {k: v.to(device) for k, v in train_ds.batch(idx).items()}
-        if aug is not None and "audio" in batch:
-            batch["audio"] = aug(batch["audio"], generator=g_dev)
-        loss = model.loss(batch, generator=g_dev, t_per_clip=t_per_clip)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        stats = [v.clone() for v in _running_stats(model)] if shards > 1 else None
+        new_stats, loss_sum = [], torch.zeros((), device=device)
+        for a, j in enumerate(mine):
+            batch = {k: v.to(device) for k, v in train_ds.batch(idx[j * b:(j + 1) * b]).items()}  # shard j
+            if aug is not None and "audio" in batch:
+                batch["audio"] = aug(batch["audio"], generator=gens[a])
+            sync = net.no_sync() if world > 1 and a < accumulate - 1 else contextlib.nullcontext()
+            with sync:
+                with autocast():
+                    loss = net(batch, gens[a], t_per_clip)
+                (loss / accumulate if accumulate > 1 else loss).backward()
+            loss_sum += loss.detach().float()
+            if stats is not None:   # every shard starts from the step's running statistics
+                new_stats.append([v.clone() for v in _running_stats(model)])
+                for v, v0 in zip(_running_stats(model), stats):
+                    v.copy_(v0)
+        stop = max_seconds is not None and rank == 0 and time.perf_counter() - t_start > max_seconds
+        if world > 1:   # one message: the global batch's loss and process 0's time check
+            msg = torch.stack([loss_sum, torch.tensor(float(stop), device=device)])
+            dist.all_reduce(msg)
+            loss_sum, stop = msg[0], bool(msg[1] > 0)
+        if stats is not None:   # running statistics: the mean over all shards
+            with torch.no_grad():
+                for i, v in enumerate(_running_stats(model)):
+                    v.copy_(torch.stack([s[i] for s in new_stats]).mean(0))
+                    if world > 1:
+                        dist.all_reduce(v)
+                        v.div_(world)
         gn = torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+        for group, base in zip(opt.param_groups, base_lrs):
+            group["lr"] = base * lr_factor(step - 1, steps, warmup_steps, final_lr_ratio)
         hist["lr"].append(opt.param_groups[0]["lr"])
         opt.step()
-        sched.step()
         if ema is not None:
             ema.update(model)
         hist["step"].append(step)
-        hist["loss"].append(loss.item())
+        hist["loss"].append(loss_sum.item() / shards if shards > 1 else loss_sum.item())
         hist["grad_norm"].append(float(gn))
         bar.update(1)
         if step % 20 == 0:
             bar.set_postfix(loss=f"{sum(hist['loss'][-20:]) / 20:.4f}")
-        if val_ds is not None and val_every and step % val_every == 0:
+        if rank == 0 and val_ds is not None and val_every and step % val_every == 0:
             hist["val_step"].append(step)
             hist["val_loss"].append(validation_loss(model, val_ds))
-        if max_seconds is not None and time.perf_counter() - t_start > max_seconds:
+        if stop:
             break
     bar.close()
-    if val_ds is not None and (not hist["val_step"] or hist["val_step"][-1] != step):
+    if rank == 0 and val_ds is not None and (not hist["val_step"] or hist["val_step"][-1] != step):
         hist["val_step"].append(step)
         hist["val_loss"].append(validation_loss(model, val_ds))
+    cpu = lambda d: {k: v.detach().cpu().clone() for k, v in d.items()}  # noqa: E731
+    hist["state"] = TrainState(
+        step=step, steps=steps, settings=settings, config=model.cfg.to_dict(), model=cpu(model.state_dict()),
+        optimizer=_cpu_optimizer_state(opt.state_dict()), base_lrs=base_lrs, rng_order=g_order.get_state(),
+        rng_shards=_gather_states([g for g in gens], device, world), perm=perm.clone(), pos=pos,
+        history={k: list(v) for k, v in hist.items()}, ema=None if ema is None else cpu(ema.shadow),
+        ema_updates=0 if ema is None else ema.updates)
     if ema is not None:
         ema.copy_to(model)
     hist["seconds"] = time.perf_counter() - t_start
-    hist["steps_per_second"] = step / hist["seconds"]
+    hist["steps_per_second"] = (step - done) / hist["seconds"]
     model.eval()
     return hist
+
+
+def _cpu_optimizer_state(sd: dict) -> dict:
+    """An optimizer state_dict with its tensors copied to the CPU."""
+    return {"state": {i: {k: v.detach().cpu().clone() if isinstance(v, torch.Tensor) else v for k, v in st.items()}
+                      for i, st in sd["state"].items()},
+            "param_groups": [dict(g) for g in sd["param_groups"]]}
