@@ -68,6 +68,8 @@ def cmd_train(args) -> dict:
     state = None if args.resume is None else _user_input("--resume", load_training_state, args.resume)
     flags = _user_input("--context", context_flags, args.context)
     cfg = preset(args.preset, backbone=args.backbone, **flags)
+    if state is not None:   # before the data are built
+        _user_input("--resume", state.check_config, cfg)
     recipe = args.recipe or ("course" if args.preset == "tiny" else "paper")
     steps = args.steps or (state.steps if state is not None else 6000)
     rank, world, device = _user_input("--device", init_distributed, args.device)   # torchrun: join its group

@@ -183,11 +183,11 @@ class _LossModule(torch.nn.Module):
 
 
 def _running_stats(model: torch.nn.Module) -> list[torch.Tensor]:
-    """The BatchNorm running means and variances: the buffers a training forward changes."""
+    """The buffers a training forward changes: BatchNorm's running mean, variance and count."""
     out = []
     for m in model.modules():
         if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.track_running_stats:
-            out += [m.running_mean, m.running_var]
+            out += [m.running_mean, m.running_var, m.num_batches_tracked]
     return out
 
 
@@ -219,6 +219,14 @@ class TrainState:
     ema: dict | None = None              # the EMA's weights and buffers, with ema_decay > 0
     ema_updates: int = 0
 
+    def check_config(self, cfg) -> None:
+        """A TrainSetupError naming the fields that differ if ``cfg`` is not the run's ModelConfig."""
+        mine, theirs = self.config, cfg.to_dict()
+        diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        if diff:
+            raise TrainSetupError("the training state is of another model config: "
+                                  + ", ".join(f"{k} {mine.get(k)!r} there, {theirs.get(k)!r} here" for k in diff[:6]))
+
 
 def _settings(batch_size, lr, grad_clip, seed, warmup_steps, final_lr_ratio, ema_decay, t_per_clip, aug,
               shards, train_ds) -> dict:
@@ -238,24 +246,19 @@ def _check_resume(state: TrainState, model: DiffGesture, settings: dict, steps: 
     """A ValueError, before any step, if ``state`` cannot continue this run exactly."""
     if not isinstance(state, TrainState):
         raise TrainSetupError(f"resume must be a TrainState (load one with load_training_state), got {type(state).__name__}")
-    if state.config != model.cfg.to_dict():
-        diff = sorted(k for k in set(state.config) | set(model.cfg.to_dict())
-                      if state.config.get(k) != model.cfg.to_dict().get(k))
-        raise TrainSetupError("the training state is of another model config: "
-                         + ", ".join(f"{k} {state.config.get(k)!r} there, {model.cfg.to_dict().get(k)!r} here"
-                                     for k in diff[:6]))
+    state.check_config(model.cfg)
     diff = [k for k in settings if state.settings.get(k) != settings[k]]
     if diff:
         hint = ("; processes x accumulate must give the same number of shards"
                 if "shards" in diff and "batch_size" not in diff else "")
         raise TrainSetupError("resuming continues the same run, but its settings differ: "
-                         + ", ".join(f"{k} {state.settings.get(k)!r} there, {settings[k]!r} here" for k in diff)
-                         + hint)
+                              + ", ".join(f"{k} {state.settings.get(k)!r} there, {settings[k]!r} here" for k in diff)
+                              + hint)
     if steps <= state.step:
         raise TrainSetupError(f"the training state has done {state.step} steps already; steps must be larger, got {steps}")
     if steps != state.steps and settings["final_lr_ratio"] != 1.0:
         raise TrainSetupError(f"the run's lr schedule decays over {state.steps} steps, so it continues to step "
-                         f"{state.steps}, got steps={steps} (start a new run to train longer)")
+                              f"{state.steps}, got steps={steps} (start a new run to train longer)")
     own = model.state_dict()
     bad = sorted(set(own) ^ set(state.model)) + sorted(k for k in set(own) & set(state.model)
                                                        if own[k].shape != state.model[k].shape)
@@ -266,18 +269,18 @@ def _check_resume(state: TrainState, model: DiffGesture, settings: dict, steps: 
     groups = state.optimizer.get("param_groups", [])
     if sum(len(g["params"]) for g in groups) != len(params):
         raise TrainSetupError(f"the optimizer state holds {sum(len(g['params']) for g in groups)} parameters, "
-                         f"the model has {len(params)}")
+                              f"the model has {len(params)}")
     for i, st in opt_state.items():
         for k, v in st.items():
             if isinstance(v, torch.Tensor) and v.ndim and v.shape != params[int(i)].shape:
                 raise TrainSetupError(f"optimizer state {k} of parameter {i} has shape {tuple(v.shape)}, "
-                                 f"the parameter {tuple(params[int(i)].shape)}")
+                                      f"the parameter {tuple(params[int(i)].shape)}")
     if settings["ema_decay"] > 0 and (state.ema is None or set(state.ema) != set(own)):
         raise TrainSetupError("the run averages weights (ema_decay > 0), but the training state holds no "
                               "complete EMA of them")
     if len(state.rng_shards) != settings["shards"]:
         raise TrainSetupError(f"the training state holds {len(state.rng_shards)} shard generators, "
-                         f"the run has {settings['shards']} shards")
+                              f"the run has {settings['shards']} shards")
 
 
 def _gather_states(gens: list[torch.Generator], device: torch.device, world: int) -> list[torch.Tensor]:
@@ -335,7 +338,7 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
     shards = world * accumulate
     if batch_size % shards:
         raise TrainSetupError(f"the global batch {batch_size} must split into {world} process(es) x {accumulate} "
-                         f"accumulated shard(s) = {shards} equal shards; {shards} does not divide {batch_size}")
+                              f"accumulated shard(s) = {shards} equal shards; {shards} does not divide {batch_size}")
     if stop_at is not None and not 1 <= stop_at <= steps:
         raise TrainSetupError(f"stop_at must be a step in 1..{steps}, got {stop_at}")
     if model.cfg.pose_dim != train_ds.skeleton.pose_dim:
@@ -349,7 +352,7 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
         raise TrainSetupError(f"unknown mixed-precision mode {amp!r}; expected one of {AMP_MODES} or None")
     if amp is not None and device.type != "cuda":
         raise TrainSetupError(f"amp={amp!r} (bfloat16 autocast) is for a CUDA GPU, and the model is on {device.type}; "
-                         "train on a GPU or leave amp out (float32)")
+                              "train on a GPU or leave amp out (float32)")
     aug = AudioAugment() if augment is True else (augment or None)
     b = batch_size // shards                               # one shard's windows
     settings = _settings(batch_size, lr, grad_clip, seed, warmup_steps, final_lr_ratio, ema_decay, t_per_clip,
@@ -432,9 +435,12 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
             msg = torch.stack([loss_sum, torch.tensor(float(stop), device=device)])
             dist.all_reduce(msg)
             loss_sum, stop = msg[0], bool(msg[1] > 0)
-        if stats is not None:   # running statistics: the mean over all shards
+        if stats is not None:   # running statistics: the mean over all shards; the count, one per step
             with torch.no_grad():
                 for i, v in enumerate(_running_stats(model)):
+                    if not v.is_floating_point():
+                        v.copy_(new_stats[0][i])
+                        continue
                     v.copy_(torch.stack([s[i] for s in new_stats]).mean(0))
                     if world > 1:
                         dist.all_reduce(v)

@@ -1,0 +1,133 @@
+"""longseq_parallel: a 60 s talk in parallel windows against the paper's window after window.
+
+For each preset and sampler, :func:`diffgesture_lite.longseq.generate_long` runs the same talk in
+both modes, timed alternately in one process (sequential first in even repeats, parallel first in
+odd ones; repeat r samples with seed r in both modes), and the continuity at the window seams is
+measured with :func:`diffgesture_lite.longseq.seam_jerk` (jerk of the joint positions in the
+frames around each of the 29 seams against the jerk elsewhere; the ground-truth motion of the
+same talk, which has no windows, gives the reference ratio):
+
+* ``tiny``: the shipped model (``load_model()``), DDPM-500 (the paper's sampler, the default
+  SamplingConfig) and DDIM-50; speed and seams;
+* ``tiny_paper``: the same network trained with the paper's recipe (epsilon prediction, whose
+  x0_hat at large t is poor: the seeds of the parallel mode come from it), DDIM-50; seams;
+* ``ted_gesture``: the paper-scale network *randomly initialised* (no trained one exists), DDIM-50
+  only (DDPM-500 runs 10x the steps of DDIM-50: about 10x the time in both modes); speed only,
+  its seams mean nothing untrained.
+
+The talk is ``make_talk(0, "test", seconds=60)`` (synthetic audio). Writes
+``diffgesture_lite/results/longseq_parallel.json``.
+
+    OMP_NUM_THREADS=1 python -m benchmarks.longseq_parallel [--repeats 3] [--seconds 60] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from diffgesture_lite.checkpoint import load_model
+from diffgesture_lite.clip import SR
+from diffgesture_lite.config import preset
+from diffgesture_lite.data import make_talk, train_mean_dir
+from diffgesture_lite.longseq import PARALLEL_WINDOW_BATCH, WINDOW_MODES, generate_long, seam_jerk
+from diffgesture_lite.model import DiffGesture
+from diffgesture_lite.resources import PAPER_RECIPE_MODEL_PATH, results_path
+from diffgesture_lite.sampling import SamplingConfig
+from diffgesture_lite.skeleton import normalize_dirs
+
+RESULTS = results_path("longseq_parallel.json")
+SAMPLERS = {"ddpm-500": SamplingConfig(), "ddim-50": SamplingConfig(sampler="ddim", ddim_steps=50)}
+# (preset, sampler, what is measured)
+RUNS = (("tiny", "ddpm-500", "speed+seams"), ("tiny", "ddim-50", "speed+seams"),
+        ("tiny_paper", "ddim-50", "seams"), ("ted_gesture", "ddim-50", "speed"))
+
+
+def _model(name: str) -> DiffGesture:
+    if name == "tiny":
+        return load_model()
+    if name == "tiny_paper":
+        return load_model(PAPER_RECIPE_MODEL_PATH)
+    torch.manual_seed(0)
+    m = DiffGesture(preset(name))     # randomly initialised: timing only
+    m.set_pose_statistics(train_mean_dir(m.cfg.skeleton))
+    return m.eval()
+
+
+def _summary(xs: list[float]) -> dict:
+    return {"mean": statistics.fmean(xs), "sd": statistics.stdev(xs) if len(xs) > 1 else 0.0,
+            "min": min(xs), "max": max(xs), "values": xs}
+
+
+def run_one(model, audio, sampling: SamplingConfig, repeats: int, seams: bool) -> dict:
+    times = {m: [] for m in WINDOW_MODES}
+    ratios = {m: [] for m in WINDOW_MODES}
+    jerks = {m: [] for m in WINDOW_MODES}
+    for r in range(repeats):
+        order = WINDOW_MODES if r % 2 == 0 else WINDOW_MODES[::-1]
+        for mode in order:
+            t = time.perf_counter()
+            poses = generate_long(model, audio, sampling=sampling.replace(seed=r), windows=mode)   # (T, C)
+            times[mode].append(time.perf_counter() - t)
+            if seams:
+                sj = seam_jerk(normalize_dirs(poses + model.mean_dir, model.cfg.skeleton), model.cfg.skeleton)
+                ratios[mode].append(sj["ratio"])
+                jerks[mode].append({"seam": sj["seam"], "elsewhere": sj["elsewhere"]})
+        print(f"  repeat {r}: " + ", ".join(f"{m} {times[m][-1]:.1f} s" + (f" (seam ratio {ratios[m][-1]:.2f})"
+                                                                          if seams else "") for m in order), flush=True)
+    speedups = [s / p for s, p in zip(times["sequential"], times["parallel"])]
+    out = {"seconds": {m: _summary(times[m]) for m in WINDOW_MODES},
+           "speedup": _summary(speedups) | {"median": statistics.median(speedups)}}
+    if seams:
+        out["seam_ratio"] = {m: _summary(ratios[m]) for m in WINDOW_MODES}
+        out["seam_jerk"] = {m: {k: statistics.fmean(j[k] for j in jerks[m]) for k in ("seam", "elsewhere")}
+                            for m in WINDOW_MODES}
+    return out
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--seconds", type=float, default=60.0, help="length of the talk (default 60)")
+    p.add_argument("--quick", action="store_true", help="a 10 s talk, 1 repeat, DDIM-50 only; JSON not written")
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args(argv)
+    seconds, repeats = (10.0, 1) if args.quick else (args.seconds, args.repeats)
+    talk = make_talk(0, "test", "ted_gesture", seconds=seconds)
+    audio = talk.audio[: int(seconds * SR)]
+    T = int(seconds * 15)
+    load = os.getloadavg()
+    res = {"talk": f"make_talk(0, 'test', seconds={seconds:g}): {T} frames, {len(range(0, T - 4, 30)) - 1} seams",
+           "ground_truth_seam_ratio": seam_jerk(talk.dirs[:T])["ratio"], "runs": {}}
+    t_all = time.perf_counter()
+    for name, sampler, what in RUNS:
+        if args.quick and sampler != "ddim-50":
+            continue
+        model = _model(name)
+        print(f"{name} {sampler} ({what})", flush=True)
+        res["runs"][f"{name} {sampler}"] = run_one(model, audio, SAMPLERS[sampler], repeats, "seams" in what) | {
+            "measured": what, "trained": name != "ted_gesture", "n_parameters": model.n_parameters()}
+    res["conditions"] = {
+        "torch": torch.__version__, "threads": torch.get_num_threads(),
+        "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"), "cpus": os.cpu_count(), "machine": platform.machine(),
+        "load_average_1min_before_after": [round(load[0], 2), round(os.getloadavg()[0], 2)],
+        "window_batch": PARALLEL_WINDOW_BATCH, "repeats": repeats,
+        "seconds": round(time.perf_counter() - t_all, 1)}
+    print(json.dumps({k: {"speedup": v["speedup"]["median"], "seam_ratio": {m: round(s["mean"], 3) for m, s in
+                                                                           v.get("seam_ratio", {}).items()}}
+                      for k, v in res["runs"].items()}, indent=1))
+    if not args.quick:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(res, indent=2))
+    return res
+
+
+if __name__ == "__main__":
+    main()
