@@ -5,7 +5,8 @@ both modes, timed alternately in one process (sequential first in even repeats, 
 odd ones; repeat r samples with seed r in both modes), and the continuity at the window seams is
 measured with :func:`diffgesture_lite.longseq.seam_jerk` (jerk of the joint positions in the
 frames around each of the 29 seams against the jerk elsewhere; the ground-truth motion of the
-same talk, which has no windows, gives the reference ratio):
+same talk, which has no windows, gives the reference ratio), beside the absolute jerks and the
+mean joint speed (larger gestures have larger jerk):
 
 * ``tiny``: the shipped model (``load_model()``), DDPM-500 (the paper's sampler, the default
   SamplingConfig) and DDIM-50; speed and seams;
@@ -31,17 +32,18 @@ import statistics
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from diffgesture_lite.checkpoint import load_model
-from diffgesture_lite.clip import SR
+from diffgesture_lite.clip import FPS, SR
 from diffgesture_lite.config import preset
 from diffgesture_lite.data import make_talk, train_mean_dir
 from diffgesture_lite.longseq import PARALLEL_WINDOW_BATCH, WINDOW_MODES, generate_long, seam_jerk
 from diffgesture_lite.model import DiffGesture
 from diffgesture_lite.resources import PAPER_RECIPE_MODEL_PATH, results_path
 from diffgesture_lite.sampling import SamplingConfig
-from diffgesture_lite.skeleton import normalize_dirs
+from diffgesture_lite.skeleton import dirs_to_joints, normalize_dirs
 
 RESULTS = results_path("longseq_parallel.json")
 SAMPLERS = {"ddpm-500": SamplingConfig(), "ddim-50": SamplingConfig(sampler="ddim", ddim_steps=50)}
@@ -61,6 +63,12 @@ def _model(name: str) -> DiffGesture:
     return m.eval()
 
 
+def _speed(dirs, skeleton) -> float:
+    """Mean joint speed (units / s): larger gestures have larger jerk, so jerk is read beside it."""
+    j = dirs_to_joints(np.asarray(dirs), skeleton)                       # (T, J, 3)
+    return float(np.linalg.norm(np.diff(j, axis=0), axis=-1).mean() * FPS)
+
+
 def _summary(xs: list[float]) -> dict:
     return {"mean": statistics.fmean(xs), "sd": statistics.stdev(xs) if len(xs) > 1 else 0.0,
             "min": min(xs), "max": max(xs), "values": xs}
@@ -69,7 +77,7 @@ def _summary(xs: list[float]) -> dict:
 def run_one(model, audio, sampling: SamplingConfig, repeats: int, seams: bool) -> dict:
     times = {m: [] for m in WINDOW_MODES}
     ratios = {m: [] for m in WINDOW_MODES}
-    jerks = {m: [] for m in WINDOW_MODES}
+    jerks = {m: {"seam": [], "elsewhere": [], "speed": []} for m in WINDOW_MODES}
     for r in range(repeats):
         order = WINDOW_MODES if r % 2 == 0 else WINDOW_MODES[::-1]
         for mode in order:
@@ -77,9 +85,12 @@ def run_one(model, audio, sampling: SamplingConfig, repeats: int, seams: bool) -
             poses = generate_long(model, audio, sampling=sampling.replace(seed=r), windows=mode)   # (T, C)
             times[mode].append(time.perf_counter() - t)
             if seams:
-                sj = seam_jerk(normalize_dirs(poses + model.mean_dir, model.cfg.skeleton), model.cfg.skeleton)
+                dirs = normalize_dirs(poses + model.mean_dir, model.cfg.skeleton)
+                sj = seam_jerk(dirs, model.cfg.skeleton)
                 ratios[mode].append(sj["ratio"])
-                jerks[mode].append({"seam": sj["seam"], "elsewhere": sj["elsewhere"]})
+                for k in ("seam", "elsewhere"):
+                    jerks[mode][k].append(sj[k])
+                jerks[mode]["speed"].append(_speed(dirs, model.cfg.skeleton))
         print(f"  repeat {r}: " + ", ".join(f"{m} {times[m][-1]:.1f} s" + (f" (seam ratio {ratios[m][-1]:.2f})"
                                                                           if seams else "") for m in order), flush=True)
     speedups = [s / p for s, p in zip(times["sequential"], times["parallel"])]
@@ -87,8 +98,7 @@ def run_one(model, audio, sampling: SamplingConfig, repeats: int, seams: bool) -
            "speedup": _summary(speedups) | {"median": statistics.median(speedups)}}
     if seams:
         out["seam_ratio"] = {m: _summary(ratios[m]) for m in WINDOW_MODES}
-        out["seam_jerk"] = {m: {k: statistics.fmean(j[k] for j in jerks[m]) for k in ("seam", "elsewhere")}
-                            for m in WINDOW_MODES}
+        out["jerk"] = {m: {k: _summary(v) for k, v in jerks[m].items()} for m in WINDOW_MODES}
     return out
 
 

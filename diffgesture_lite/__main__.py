@@ -73,36 +73,32 @@ def cmd_train(args) -> dict:
     recipe = args.recipe or ("course" if args.preset == "tiny" else "paper")
     steps = args.steps or (state.steps if state is not None else 6000)
     rank, world, device = _user_input("--device", init_distributed, args.device)   # torchrun: join its group
+    torch.manual_seed(args.seed)
+    tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed, n_talks=args.talks, voice=args.voice)
+    va = SyntheticCoSpeech("val", cfg.skeleton, seed=args.data_seed)
+    model = DiffGesture(cfg).to(device)
     try:
-        torch.manual_seed(args.seed)
-        tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed, n_talks=args.talks, voice=args.voice)
-        va = SyntheticCoSpeech("val", cfg.skeleton, seed=args.data_seed)
-        model = DiffGesture(cfg).to(device)
-        try:
-            hist = train(model, tr, va, steps=steps, max_seconds=args.minutes * 60 if args.minutes else None,
-                         batch_size=args.batch_size, seed=args.seed, val_every=args.val_every,
-                         progress=not args.quiet, accumulate=args.accumulate, stop_at=args.stop_at, resume=state,
-                         amp=args.amp, **RECIPES[recipe])
-        except TrainSetupError as e:   # raised before the first step
-            raise UsageError(str(e)) from None
-        if rank != 0:   # one writer: process 0
-            return {}
-        info = {"command": " ".join(["python -m diffgesture_lite", *sys.argv[1:]]), "steps": hist["step"][-1],
-                "steps_planned": steps, "seconds": round(hist["seconds"], 1), "final_val_loss": hist["val_loss"][-1],
-                "seed": args.seed, "data_seed": args.data_seed, "batch_size": args.batch_size, "recipe": recipe,
-                "train_settings": RECIPES[recipe], "train_talks": len(tr.talks), "train_voice": args.voice,
-                "processes": world, "accumulate": args.accumulate, "device": device.type, "amp": args.amp,
-                "resumed_from": args.resume, "torch": torch.__version__, "threads": torch.get_num_threads()}
-        save_model(model, out, mean_dir=tr.mean_dir, info=info, overwrite=args.overwrite)
-        save_training_state(hist["state"], out, overwrite=args.overwrite)
-        (out / "history.json").write_text(json.dumps({k: hist[k] for k in ("val_step", "val_loss")} | {
-            "loss_every_50": [sum(hist["loss"][i:i + 50]) / len(hist["loss"][i:i + 50])
-                              for i in range(0, len(hist["loss"]), 50)]}))
-        print(f"trained {info['steps']} steps in {info['seconds']} s, val loss {info['final_val_loss']:.4f}; wrote {out}")
-        return info
-    finally:
-        if world > 1:
-            torch.distributed.destroy_process_group()
+        hist = train(model, tr, va, steps=steps, max_seconds=args.minutes * 60 if args.minutes else None,
+                     batch_size=args.batch_size, seed=args.seed, val_every=args.val_every, progress=not args.quiet,
+                     accumulate=args.accumulate, stop_at=args.stop_at, resume=state, amp=args.amp, **RECIPES[recipe])
+    except TrainSetupError as e:   # raised before the first step
+        raise UsageError(str(e)) from None
+    if world > 1:
+        torch.distributed.destroy_process_group()
+    if rank != 0:   # one writer: process 0
+        return {}
+    info = {"command": " ".join(["python -m diffgesture_lite", *sys.argv[1:]]), "steps": hist["step"][-1],
+            "seconds": round(hist["seconds"], 1), "final_val_loss": hist["val_loss"][-1], "seed": args.seed,
+            "data_seed": args.data_seed, "batch_size": args.batch_size, "recipe": recipe,
+            "train_settings": RECIPES[recipe], "train_talks": len(tr.talks), "train_voice": args.voice, "torch": torch.__version__,
+            "threads": torch.get_num_threads(), "steps_planned": steps, "processes": world,
+            "accumulate": args.accumulate, "device": device.type, "amp": args.amp, "resumed_from": args.resume}
+    save_model(model, out, mean_dir=tr.mean_dir, info=info, overwrite=args.overwrite)
+    save_training_state(hist["state"], out, overwrite=args.overwrite)
+    (out / "history.json").write_text(json.dumps({k: hist[k] for k in ("val_step", "val_loss")} | {
+        "loss_every_50": [sum(hist["loss"][i:i + 50]) / len(hist["loss"][i:i + 50]) for i in range(0, len(hist["loss"]), 50)]}))
+    print(f"trained {info['steps']} steps in {info['seconds']} s, val loss {info['final_val_loss']:.4f}; wrote {out}")
+    return info
 
 
 def cmd_train_ae(args) -> dict:

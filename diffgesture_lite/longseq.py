@@ -18,7 +18,14 @@ the seed poses of the later one. Two ways to fill them (``windows=``, names in
 
 In both, the 4 overlapping frames of the result are cross-faded linearly from the earlier window
 into the later one. :func:`seam_jerk` measures how well the seams join (jerk in the frames around
-each seam against jerk elsewhere); ``benchmarks/longseq_parallel.py`` compares the two modes.
+each seam against jerk elsewhere). ``benchmarks/longseq_parallel.py`` compares the two modes on a
+60 s talk (``results/longseq_parallel.json``; one thread on a loaded 2-core CPU): with the
+shipped tiny model the parallel mode is 2.0x faster at DDPM-500 and 2.2x at DDIM-50, and its seam
+ratio is no worse (1.53 against 1.64 at DDPM-500, 1.57 against 1.64 at DDIM-50; the ground truth,
+which has no windows, gives 1.04); the paper-scale network is 1.6x faster at DDIM-50 (its
+forward is bound by arithmetic on a CPU, so batching saves only the per-call overhead). So the
+command line's ``generate`` uses ``"parallel"`` (:data:`GENERATE_WINDOWS`); the function's
+default stays the paper's ``"sequential"``.
 
 Reading audio files (:func:`load_audio`, :func:`check_audio`) lives here too: long sequences are
 where a user's own recording enters the package, and the command line and the explorer's
