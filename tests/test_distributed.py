@@ -48,7 +48,8 @@ def test_two_gloo_processes_equal_one_process_with_two_shards(tmp_path):
 def test_shards_draw_from_their_own_generators():
     seeds = {shard_seed(0, j) for j in range(4)} | {shard_seed(1, j) for j in range(4)}
     assert len(seeds) == 8                                            # distinct for every (seed, shard)
-    assert shard_seed(3, 1) == shard_seed(3, 1)
+    a, b = (torch.Generator().manual_seed(shard_seed(0, j)) for j in (0, 1))
+    assert not torch.equal(torch.randn(8, generator=a), torch.randn(8, generator=b))
 
 
 def test_a_global_batch_the_processes_do_not_divide_is_refused(monkeypatch):
