@@ -8,7 +8,8 @@ x_T. Notebook 04 reads ``diffgesture_lite/results/guidance_sweep.json``.
 
     python -m benchmarks.guidance_sweep [--model DIR] [--test-talks 10] [--seeds 0 1] [--guidance 0 1 1.15 ...]
 
-About 25 minutes on one free core (s = 0 and s = 1 run one forward per step, the others two).
+43 minutes with one thread on a 2-core machine shared with four other jobs (s = 0 and s = 1 run
+one forward per step, the others two); less on a free core.
 The file is rewritten after every run (``"complete": false`` until the last), so a stopped run
 leaves what it finished.
 """
