@@ -7,6 +7,7 @@ between seeds shows how much of a difference is noise. Every run of one seed sta
 x_T. Notebook 04 reads ``diffgesture_lite/results/guidance_sweep.json``.
 
     python -m benchmarks.guidance_sweep [--model DIR] [--test-talks 10] [--seeds 0 1] [--guidance 0 1 1.15 ...]
+    python -m benchmarks.guidance_sweep --table --readme README.md    # the README's table, from the results
 
 43 minutes with one thread on a 2-core machine shared with four other jobs (s = 0 and s = 1 run
 one forward per step, the others two); less on a free core.
@@ -44,6 +45,17 @@ def summarise(rows: dict) -> dict:
     return out
 
 
+def table(results: dict) -> str:
+    """The sweep as a Markdown table: mean over seeds, and the seeds' range of FGD."""
+    gt = results["ground truth"]
+    lines = ["| guidance s | FGD (seeds' range) | BC | Diversity | jerk |", "|---|---|---|---|---|",
+             f"| ground truth | 0 | {gt['BC']:.3f} | {gt['Diversity']:.2f} | {gt['jerk']:.1f} |"]
+    for key, m in results["summary"].items():
+        lines.append(f"| {key} | {m['FGD']['mean']:.2f} ({m['FGD']['min']:.2f}-{m['FGD']['max']:.2f}) | "
+                     f"{m['BC']['mean']:.3f} | {m['Diversity']['mean']:.2f} | {m['jerk']['mean']:.1f} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped model)")
@@ -51,7 +63,18 @@ def main(argv=None) -> dict:
     p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     p.add_argument("--guidance", type=float, nargs="+", default=list(GUIDANCE))
     p.add_argument("--out", type=Path, default=RESULTS)
+    p.add_argument("--table", action="store_true", help="only print the table of the results (no sampling)")
+    p.add_argument("--readme", default=None, help="README to update between <!-- guidance --> markers")
     args = p.parse_args(argv)
+    if args.table:
+        if not args.out.is_file():
+            p.error(f"no results at {args.out}: run python -m benchmarks.guidance_sweep first")
+        results = json.loads(args.out.read_text())
+        print(table(results))
+        if args.readme:
+            from diffgesture_lite.evaluate import write_between_markers
+            write_between_markers(args.readme, "guidance", table(results))
+        return results
     if any(s < 0 for s in args.guidance):
         p.error("guidance scales must be >= 0")
     model = load_model(args.model)
