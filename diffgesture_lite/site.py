@@ -1,0 +1,202 @@
+"""The course site: the notebooks executed and built into static HTML (``python -m diffgesture_lite site``).
+
+The builder is Sphinx with myst-nb (execution, figures, animations) and the furo theme
+(navigation); its whole configuration is ``docs/conf.py`` and the pages beside it (landing page,
+paper-to-code map, results, benchmarks, the explorer app), which include sections of the README.
+This module only lays out the sources and runs ``sphinx-build``:
+
+* :func:`stage` copies ``docs/*.md``, every notebook of ``notebooks/``, the README and the demo GIF
+  into a staging folder, and writes two small Markdown snippets the landing page includes: the
+  README's course table with each notebook name linked to its page (``_course.md``) and the first
+  cell of notebook 00, the paper on one page (``_overview.md``);
+* :func:`build_site` runs ``python -m sphinx -W --keep-going -j JOBS -c docs`` on it into ``site/``.
+  Every notebook is executed (a failing cell fails the build, ``-W`` turns a broken include or
+  link into an error too), its kernel with one intra-op thread per job and matplotlib's inline
+  backend so that figures are captured.
+
+``notebooks=`` picks some notebooks (``["00", "07"]``, for a quick build while editing); the others
+are staged, so notebook 00 still finds the whole course beside it, but not built. The site works
+opened from disk (``site/index.html``) and served by ``python -m http.server -d site``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["SiteError", "SiteSources", "find_sources", "select_notebooks", "course_table", "overview",
+           "stage", "build_site"]
+
+NOTEBOOK_GLOB = "[0-9][0-9]_*.ipynb"
+_TABLE = re.compile(r"<!-- notebooks:start -->\n(.*?)<!-- notebooks:end -->", re.S)
+_BUILT_MARK = ".buildinfo"     # Sphinx writes it into every HTML output folder
+
+
+class SiteError(Exception):
+    """The site cannot be built from what was given (missing sources, a bad selection, an output
+    folder that is not a built site); the message says what was expected."""
+
+
+@dataclass(frozen=True)
+class SiteSources:
+    """Where the site's sources are: a checkout of the repository."""
+
+    root: Path
+
+    @property
+    def docs(self) -> Path:
+        return self.root / "docs"
+
+    @property
+    def notebooks(self) -> Path:
+        return self.root / "notebooks"
+
+    @property
+    def readme(self) -> Path:
+        return self.root / "README.md"
+
+    def all_notebooks(self) -> list[Path]:
+        return sorted(self.notebooks.glob(NOTEBOOK_GLOB))
+
+
+def find_sources(root: str | Path | None = None) -> SiteSources:
+    """The repository checkout holding ``docs/conf.py``, ``notebooks/`` and ``README.md``.
+
+    Default: the checkout this package is imported from (an editable install), else the current
+    directory. The notebooks are not part of the installed package, so the site needs a checkout.
+    """
+    candidates = [Path(root)] if root is not None else [Path(__file__).resolve().parents[1], Path.cwd()]
+    for c in candidates:
+        s = SiteSources(c.resolve())
+        if (s.docs / "conf.py").is_file() and s.readme.is_file() and s.all_notebooks():
+            return s
+    where = " or ".join(str(c) for c in candidates)
+    raise SiteError(f"no repository checkout at {where}: the site needs docs/conf.py, README.md and "
+                    f"notebooks/{NOTEBOOK_GLOB} (run it from a clone of diffgesture_lite, or pass --root)")
+
+
+def select_notebooks(sources: SiteSources, names=None) -> list[Path]:
+    """The notebooks to build: all (``names`` None or empty), or those named by number or file name
+    (``"07"``, ``"07_sampling_explorer"``, ``"07_sampling_explorer.ipynb"``), in course order."""
+    every = sources.all_notebooks()
+    if not names:
+        return every
+    chosen = set()
+    for n in names:
+        key = Path(str(n)).name.removesuffix(".ipynb")
+        hits = [p for p in every if p.stem == key or p.stem.split("_", 1)[0] == key]
+        if len(hits) != 1:
+            raise SiteError(f"--notebooks: {n!r} names no notebook; expected a number or a name of "
+                            f"{', '.join(p.stem for p in every)}")
+        chosen.add(hits[0])
+    return [p for p in every if p in chosen]
+
+
+def course_table(readme_text: str, built: set[str]) -> str:
+    """The README's course table (between the ``notebooks`` markers) with the name of each built
+    notebook, ``\\`NN_x.ipynb\\```, turned into a link to its page."""
+    m = _TABLE.search(readme_text)
+    if m is None:
+        raise SiteError("README.md has no course table between <!-- notebooks:start --> and "
+                        "<!-- notebooks:end -->")
+
+    def link(match):
+        name = match.group(1)
+        return f"[{name}]({name})" if name in built else match.group(0)
+
+    return re.sub(r"`(\d\d_[\w]+\.ipynb)`", link, m.group(1))
+
+
+def overview(notebook: Path) -> str:
+    """The first Markdown cell of notebook 00 (the paper on one page), without its title."""
+    cells = json.loads(notebook.read_text(encoding="utf-8"))["cells"]
+    first = next((c for c in cells if c["cell_type"] == "markdown"), None)
+    if first is None:
+        raise SiteError(f"{notebook.name} has no Markdown cell to put on the landing page")
+    text = "".join(first["source"])
+    lines = text.splitlines()
+    if lines and lines[0].startswith("# "):
+        lines = lines[1:]
+    return "\n".join(lines).strip() + "\n"
+
+
+def stage(sources: SiteSources, dest: Path, notebooks: list[Path]) -> list[str]:
+    """Lay out the Sphinx source folder ``dest`` (emptied first); returns the notebooks' names
+    that are staged but not built (for ``exclude_patterns``)."""
+    if dest.exists():
+        shutil.rmtree(dest)
+    dest.mkdir(parents=True)
+    for page in sorted(sources.docs.glob("*.md")):
+        shutil.copy2(page, dest / page.name)
+    every = sources.all_notebooks()
+    for nb in every:
+        shutil.copy2(nb, dest / nb.name)
+    shutil.copy2(sources.readme, dest / "README.md")
+    gif = sources.root / "assets" / "demo.gif"
+    if gif.is_file():                                     # the README's picture
+        (dest / "assets").mkdir()
+        shutil.copy2(gif, dest / "assets" / gif.name)
+    built = {nb.name for nb in notebooks}
+    (dest / "_course.md").write_text(course_table(sources.readme.read_text(encoding="utf-8"), built))
+    first = sources.notebooks / "00_overview.ipynb"
+    (dest / "_overview.md").write_text(overview(first) if first.is_file() else "")
+    return [nb.name for nb in every if nb.name not in built]
+
+
+def _check_out(out: Path) -> None:
+    """``out`` may be replaced only if it is absent, empty or a site built before."""
+    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / _BUILT_MARK).is_file())):
+        raise SiteError(f"{out} exists and is not a site built by this command; "
+                        f"remove it or pass another --out")
+
+
+def build_site(out: str | Path = "site", notebooks=None, root: str | Path | None = None,
+               jobs: int | None = None, work: str | Path | None = None, quiet: bool = False) -> dict:
+    """Execute the notebooks and build the HTML site into ``out``; returns a summary dict.
+
+    ``notebooks``: numbers or names to build (default: all). ``jobs``: parallel Sphinx readers,
+    each running one notebook kernel at a time (default: 2, or 1 on a single CPU). ``work``: the
+    staging and doctree folder (default ``build/site`` in the checkout). Raises
+    :class:`SiteError` with the log's last lines if a cell fails or Sphinx warns.
+    """
+    sources = find_sources(root)
+    chosen = select_notebooks(sources, notebooks)
+    out = Path(out).resolve()
+    _check_out(out)
+    work = Path(work).resolve() if work else sources.root / "build" / "site"
+    # Sphinx writes into work/html, myst-nb its executed notebooks beside it (work/jupyter_execute);
+    # the finished site then moves to ``out``
+    src, doctrees, html = work / "src", work / "doctrees", work / "html"
+    excluded = stage(sources, src, chosen)
+    for old in (doctrees, html, work / "jupyter_execute"):
+        if old.exists():
+            shutil.rmtree(old)
+    jobs = jobs or min(2, os.cpu_count() or 1)
+    env = dict(os.environ)
+    env["DGL_SITE_EXCLUDE"] = os.pathsep.join(excluded)
+    env["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"   # kernels capture figures
+    env.setdefault("OMP_NUM_THREADS", "1")                            # one core per notebook job
+    env.setdefault("PYDEVD_DISABLE_FILE_VALIDATION", "1")             # quiet ipykernel under Sphinx
+    cmd = [sys.executable, "-m", "sphinx", "-b", "html", "-W", "--keep-going", "-j", str(jobs),
+           "-c", str(sources.docs), "-d", str(doctrees), *(["-q"] if quiet else []), str(src), str(html)]
+    t = time.perf_counter()
+    done = subprocess.run(cmd, env=env, cwd=src, capture_output=quiet, text=True)
+    seconds = time.perf_counter() - t
+    if done.returncode != 0:
+        tail = "" if not quiet else "\n" + "\n".join((done.stdout + done.stderr).strip().splitlines()[-30:])
+        raise SiteError(f"the site build failed (sphinx-build exit status {done.returncode}; a failing "
+                        f"cell or a Sphinx warning, see above){tail}")
+    if out.exists():
+        shutil.rmtree(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    shutil.move(str(html), str(out))
+    pages = sorted(p.relative_to(out).as_posix() for p in out.glob("*.html"))
+    return {"out": str(out), "index": str(out / "index.html"), "notebooks": [nb.name for nb in chosen],
+            "pages": pages, "seconds": round(seconds, 1), "jobs": jobs, "command": cmd}

@@ -1,0 +1,305 @@
+"""The course site and the explorer app in a real headless Chromium (``pytest -m browser``).
+
+Not part of the default run (pyproject's addopts deselect the ``browser`` mark): build the site
+first, then run these:
+
+    python -m diffgesture_lite site && pytest -m browser
+
+Without Chromium (Debian: ``apt-get install chromium chromium-driver``) or Selenium they skip and
+say how to install them. Screenshots go to ``outputs/browser/``, the explorer's answer times to
+``outputs/browser/explorer_timings.json``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import re
+import time
+import urllib.parse
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from diffgesture_lite.browser import ExplorerPage, ExplorerServer, Served, browser_missing, chrome
+
+ROOT = Path(__file__).resolve().parents[1]
+SITE = Path(os.environ.get("DGL_SITE", ROOT / "site"))
+OUT = ROOT / "outputs" / "browser"
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+WHY = browser_missing()
+
+pytestmark = [pytest.mark.browser,
+              pytest.mark.skipif(WHY is not None, reason=f"no headless Chromium to drive: {WHY}")]
+
+_TIMINGS: dict = {}
+
+
+# ----------------------------------------------------------------------------------------------
+# the course site
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def site():
+    if not (SITE / "index.html").is_file():
+        pytest.fail(f"no built site at {SITE}: build it first with `python -m diffgesture_lite site`")
+    return SITE
+
+
+@pytest.fixture(scope="module")
+def driver():
+    d = chrome(width=1280, height=1600)
+    yield d
+    d.quit()
+
+
+@pytest.fixture(scope="module", params=["file", "http"])
+def base(request, site):
+    """The site's address opened from disk, or served by ``python -m http.server``."""
+    if request.param == "file":
+        yield site.resolve().as_uri() + "/"
+    else:
+        with Served(site) as server:
+            yield server.url
+
+
+def _uses_matplotlib(nb: Path) -> bool:
+    return bool(re.search(r"matplotlib|\bplt\.", nb.read_text(encoding="utf-8")))
+
+
+_IMAGES_JS = """
+const imgs = [...document.querySelectorAll('article img')];
+return imgs.map(i => {const r = i.getBoundingClientRect();
+  return {src: (i.currentSrc || i.src).slice(-60), complete: i.complete, w: i.naturalWidth, h: i.naturalHeight,
+          rw: r.width, rh: r.height};});
+"""
+
+
+def _load(driver, url: str) -> None:
+    driver.get(url)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if driver.execute_script("return document.readyState === 'complete' && "
+                                 "[...document.images].every(i => i.complete)"):
+            return
+        time.sleep(0.1)
+    raise TimeoutError(f"{url} did not finish loading in 60 s")
+
+
+def test_site_has_a_page_per_notebook(site):
+    pages = {p.stem for p in site.glob("[0-9][0-9]_*.html")}
+    assert pages == {nb.stem for nb in NOTEBOOKS}, "build every notebook: python -m diffgesture_lite site"
+    for extra in ("index", "paper_to_code", "results", "benchmarks", "explorer_app", "search"):
+        assert (site / f"{extra}.html").is_file(), extra
+
+
+def test_site_pages_render_their_figures(site, driver, base):
+    mode = "file" if base.startswith("file:") else "http"
+    counts = {}
+    for name in ["index"] + [nb.stem for nb in NOTEBOOKS]:
+        _load(driver, urllib.parse.urljoin(base, f"{name}.html"))
+        imgs = driver.execute_script(_IMAGES_JS)
+        broken = [i for i in imgs if not (i["complete"] and i["w"] > 0 and i["h"] > 0)]
+        assert not broken, f"{name}: images that did not load: {broken}"
+        hidden = [i for i in imgs if not (i["rw"] > 0 and i["rh"] > 0)]
+        assert not hidden, f"{name}: images rendered with no size: {hidden}"
+        text = driver.find_element("tag name", "article").text
+        assert "<Figure size" not in text, f"{name}: a figure shown as text (kernel without the inline backend)"
+        assert "Traceback" not in text, f"{name}: a traceback on the page"
+        # math: MathJax (bundled) typesets every formula, with no network
+        n_math = driver.execute_script("return document.querySelectorAll('article .math').length")
+        if n_math:
+            typeset = driver.execute_script("return document.querySelectorAll('article mjx-container').length")
+            assert typeset >= n_math, f"{name}: {n_math} formulas, {typeset} typeset by MathJax"
+        counts[name] = len(imgs)
+        if mode == "file" and name != "index":
+            driver.execute_script("const i = document.querySelector('article .cell_output img');"
+                                  "if (i) i.scrollIntoView({block: 'center'});")
+            driver.save_screenshot(str(OUT / f"site_{name}.png"))
+    assert counts["index"] >= 1                                          # the README's demo GIF
+    for nb in NOTEBOOKS:
+        if _uses_matplotlib(nb):
+            assert counts[nb.stem] >= 1, f"{nb.stem} draws figures but its page shows none"
+    animated = [nb.stem for nb in NOTEBOOKS if "animation_html" in nb.read_text(encoding="utf-8")]
+    for name in animated:                                     # to_jshtml players: an <img> and a slider
+        _load(driver, urllib.parse.urljoin(base, f"{name}.html"))
+        assert driver.execute_script("return document.querySelectorAll('article .animation img').length") >= 1, name
+
+
+def _target_exists(url: str, base: str) -> tuple[bool, str]:
+    """Does the page a link points to exist, and its fragment (an id) within it?"""
+    page, _, frag = url.partition("#")
+    if page.startswith("file:"):
+        path = Path(urllib.parse.unquote(urllib.parse.urlparse(page).path))
+        if path.is_dir():
+            path = path / "index.html"
+        if not path.is_file():
+            return False, "no such file"
+        html = path.read_text(encoding="utf-8", errors="replace") if path.suffix == ".html" else ""
+    else:
+        try:
+            with urllib.request.urlopen(page, timeout=10) as r:
+                html = r.read().decode("utf-8", "replace") if r.headers.get_content_type() == "text/html" else ""
+        except OSError as e:
+            return False, str(e)
+    if frag and html and f'id="{urllib.parse.unquote(frag)}"' not in html:
+        return False, f"no element with id {frag!r}"
+    return True, ""
+
+
+def test_site_navigation_links_resolve(site, driver, base):
+    pages = ["index"] + [nb.stem for nb in NOTEBOOKS] + ["paper_to_code", "results", "benchmarks", "explorer_app"]
+    checked, bad = set(), []
+    for name in pages:
+        _load(driver, urllib.parse.urljoin(base, f"{name}.html"))
+        hrefs = driver.execute_script("return [...document.querySelectorAll('a[href]')].map(a => a.href)")
+        for h in hrefs:
+            if not h.startswith(base) or h in checked:
+                continue                                   # external links need the network
+            checked.add(h)
+            ok, why = _target_exists(h, base)
+            if not ok:
+                bad.append(f"{name}.html -> {h}: {why}")
+    assert not bad, "broken links:\n" + "\n".join(bad)
+    assert len(checked) > 50
+    # the "next" links walk the whole course in order, as a reader clicking through would
+    _load(driver, urllib.parse.urljoin(base, "index.html"))
+    walked = []
+    for _ in range(len(pages) + 2):
+        nxt = driver.find_elements("css selector", "a.next-page")
+        if not nxt:
+            break
+        nxt[0].click()
+        _load(driver, driver.current_url)
+        walked.append(Path(urllib.parse.urlparse(driver.current_url).path).stem)
+    assert walked == pages[1:], walked
+
+
+# ----------------------------------------------------------------------------------------------
+# the explorer app
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def server():
+    with ExplorerServer(timeout=240) as srv:
+        yield srv
+
+
+@pytest.fixture(scope="module")
+def app(server):
+    d = chrome(width=1280, height=1800, wait_for_load=False)
+    page = ExplorerPage(d, server.url, timeout=300)
+    try:
+        _TIMINGS["first_page_s"] = page.open()
+    except TimeoutError as e:
+        page.screenshot(OUT / "app_failed_to_open.png")
+        d.quit()
+        raise TimeoutError(f"{e}\nthe server's log:\n{server.log()[-4000:]}") from None
+    yield page
+    page.close()
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "explorer_timings.json").write_text(json.dumps(_TIMINGS, indent=2) + "\n")
+
+
+def test_app_serves_on_loopback_only(server):
+    assert server.url.startswith("http://127.0.0.1:")
+    assert "Voilà is running at" in server.log() and f"http://127.0.0.1:{server.port}/" in server.log()
+
+
+def test_app_strategy_and_t0_change_the_figure_and_the_metrics(app):
+    s0 = app.state()
+    assert "test window 0" in s0.label and "Smooth(ramp='quadratic', t0=25" in s0.text
+    assert "DDIM 50 steps, eta 1" in s0.text and set(s0.metrics) == {"generated", "ground_truth"}
+    assert len(s0.figures) >= 2 and s0.animation            # still frames, the sigma_a1 curve, the player
+    app.screenshot(OUT / "app_start.png")
+
+    s1, t1 = app.change(lambda: app.type_into_slider("t0", 100), lambda s: "t0=100" in s.text, "t0 = 100")
+    assert s1.metrics["generated"] != s0.metrics["generated"]              # another clip ...
+    assert s1.metrics["ground_truth"] == s0.metrics["ground_truth"]        # ... of the same window
+    assert s1.figures[-1] != s0.figures[-1]                                # the sigma_a1 curve moved
+    s2, t2 = app.change(lambda: app.select("noise", "naive"), lambda s: "Naive(num_steps=500)" in s.text,
+                        "strategy naive")
+    assert s2.metrics["generated"] != s1.metrics["generated"]
+    assert s2.figures[-1] != s1.figures[-1]                                # flat: no shared noise
+    assert s2.animation
+    app.screenshot(OUT / "app_naive_t0_100.png")
+    _TIMINGS["t0_change"], _TIMINGS["strategy_change"] = t1, t2
+    for t in (t1, t2):      # the budget (3 s on a quiet machine) is measured in benchmarks/explorer_latency.py
+        assert t["metrics_s"] < 60 and t["figures_s"] < 60
+
+
+def _wav(seconds: float, sr: int = 22050) -> bytes:
+    from scipy.io import wavfile
+
+    from diffgesture_lite.clip import SR
+    from diffgesture_lite.data import make_talk
+
+    wave = make_talk(2, "test", seconds=seconds + 1).audio[: int(seconds * SR)]
+    n = int(len(wave) * sr / SR)
+    resampled = np.interp(np.arange(n) * SR / sr, np.arange(len(wave)), wave)
+    buf = io.BytesIO()
+    wavfile.write(buf, sr, (np.clip(resampled, -1, 1) * 32767).astype(np.int16))
+    return buf.getvalue()
+
+
+def test_app_upload_wav_gives_a_result(app, tmp_path):
+    wav = tmp_path / "my_talk.wav"
+    wav.write_bytes(_wav(3.0))
+    s, t = app.change(lambda: app.upload(wav), lambda s: "upload 'my_talk.wav'" in s.label, "the uploaded WAV")
+    assert set(s.metrics) == {"generated"}                                 # no ground truth for an upload
+    bc, beats, acc, jerk = (float(v) for v in s.metrics["generated"])
+    assert 0.0 <= bc <= 1.0 and acc > 0 and jerk > 0
+    assert "(2.27 s)" in s.label                                           # one clip of the 3 s upload
+    assert len(s.figures) >= 2
+    app.screenshot(OUT / "app_upload_wav.png")
+    _TIMINGS["upload_wav"] = t
+
+
+def _status_above_output(app, name: str) -> bool:
+    """Is the message naming ``name`` on a line above the explorer's output, in the window?"""
+    return app.d.execute_script("""
+        const msg = [...document.querySelectorAll('.widget-html')].find(e => e.innerText.includes(arguments[0]));
+        const out = document.querySelector('.widget-interact .widget-output');
+        if (!msg || !out) return false;
+        const m = msg.getBoundingClientRect();
+        return m.height > 0 && m.bottom <= out.getBoundingClientRect().top + 1 && m.top < window.innerHeight;
+    """, name)
+
+
+def test_app_rejects_text_and_oversized_uploads(app, tmp_path):
+    text = tmp_path / "notes.txt"
+    text.write_text("these are my notes, not audio\n" * 40)
+    before = app.state()
+    app.upload(text)
+    s = app.wait(lambda s: "upload 'notes.txt' is not audio that can be decoded" in s.body, "the text file's error")
+    assert s.label == before.label and s.metrics == before.metrics          # the last result stays
+    assert _status_above_output(app, "notes.txt")                          # said where one looks
+    app.screenshot(OUT / "app_reject_text.png")
+    big = tmp_path / "long_recording.wav"
+    big.write_bytes(b"RIFF" + bytes(17 * 2 ** 20))
+    app.upload(big)
+    s = app.wait(lambda s: "upload 'long_recording.wav' is 17.0 MB; the explorer takes audio files up to 16 MB"
+                 in s.body, "the oversized file's error")
+    assert _status_above_output(app, "long_recording.wav") and s.metrics == before.metrics
+    app.screenshot(OUT / "app_reject_oversized.png")
+
+
+def test_app_gives_each_page_its_own_kernel(app, server):
+    first = app.state()
+    d2 = chrome(width=1280, height=1800, wait_for_load=False)
+    other = ExplorerPage(d2, server.url, timeout=300)
+    try:
+        _TIMINGS["second_page_s"] = other.open()
+        s = other.state()
+        assert "test window 0" in s.label and "Smooth(ramp='quadratic', t0=25" in s.text   # the defaults,
+        assert "Naive" not in s.text                                      # not the first visitor's settings
+        other.change(lambda: other.type_into_slider("t0", 60), lambda s: "t0=60" in s.text, "t0 = 60 on page 2")
+        other.screenshot(OUT / "app_second_page.png")
+    finally:
+        other.close()
+    assert app.state().text == first.text                                # page 1 never saw page 2's change

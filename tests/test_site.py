@@ -1,0 +1,157 @@
+"""The course site's sources and the explorer app's pieces, without building or serving anything
+(the built site and the served app are tested in a browser: tests/test_browser.py)."""
+
+import io
+import json
+
+import numpy as np
+import pytest
+from scipy.io import wavfile
+
+from diffgesture_lite import site as S
+from diffgesture_lite.__main__ import build_parser
+from diffgesture_lite.clip import SR
+from diffgesture_lite.data import make_talk
+from diffgesture_lite.explorer import train_mean_change
+from diffgesture_lite.explorer_app import APP_NOTEBOOK, MAX_UPLOAD_BYTES, AppExplorer, voila_config
+
+
+@pytest.fixture(scope="module")
+def sources():
+    return S.find_sources()
+
+
+def test_sources_are_this_checkout(sources):
+    assert (sources.docs / "conf.py").is_file() and sources.readme.is_file()
+    names = [p.name for p in sources.all_notebooks()]
+    assert names[0] == "00_overview.ipynb" and names == sorted(names) and len(names) >= 10
+    with pytest.raises(S.SiteError, match="no repository checkout"):
+        S.find_sources("/nonexistent/checkout")
+
+
+def test_select_notebooks(sources):
+    every = sources.all_notebooks()
+    assert S.select_notebooks(sources, None) == every == S.select_notebooks(sources, [])
+    picked = S.select_notebooks(sources, ["07", "00_overview", "05_stabilizer.ipynb"])
+    assert [p.name[:2] for p in picked] == ["00", "05", "07"]            # course order, not the given one
+    for bad in ("99", "overview", "0"):
+        with pytest.raises(S.SiteError, match="names no notebook"):
+            S.select_notebooks(sources, [bad])
+
+
+def test_course_table_links_only_built_notebooks(sources):
+    text = sources.readme.read_text()
+    table = S.course_table(text, {"00_overview.ipynb", "07_sampling_explorer.ipynb"})
+    assert "[00_overview.ipynb](00_overview.ipynb)" in table
+    assert "[07_sampling_explorer.ipynb](07_sampling_explorer.ipynb)" in table
+    assert "`01_data_and_skeleton.ipynb`" in table and "](01_data" not in table
+    assert table.count("\n|") >= len(sources.all_notebooks())            # every row kept
+    with pytest.raises(S.SiteError, match="no course table"):
+        S.course_table("# a README without the markers\n", set())
+
+
+def test_overview_is_the_first_cell_without_its_title(sources, tmp_path):
+    text = S.overview(sources.notebooks / "00_overview.ipynb")
+    assert not text.startswith("#") and "**Paper.**" in text
+    empty = tmp_path / "x.ipynb"
+    empty.write_text(json.dumps({"cells": [{"cell_type": "code", "source": ["1"]}]}))
+    with pytest.raises(S.SiteError, match="no Markdown cell"):
+        S.overview(empty)
+
+
+def test_stage_lays_out_every_notebook_and_excludes_the_unselected(sources, tmp_path):
+    chosen = S.select_notebooks(sources, ["00", "07"])
+    dest = tmp_path / "src"
+    (dest / "stale").mkdir(parents=True)                                  # an earlier layout is replaced
+    excluded = S.stage(sources, dest, chosen)
+    staged = sorted(p.name for p in dest.glob("*.ipynb"))
+    assert staged == [p.name for p in sources.all_notebooks()]           # notebook 00 finds the whole course
+    assert set(excluded) == set(staged) - {"00_overview.ipynb", "07_sampling_explorer.ipynb"}
+    for page in ("conf.py",):
+        assert not (dest / page).exists()                                 # the configuration stays in docs/
+    for page in ("index.md", "paper_to_code.md", "results.md", "benchmarks.md", "explorer_app.md",
+                 "README.md", "_course.md", "_overview.md", "assets/demo.gif"):
+        assert (dest / page).is_file(), page
+    assert not (dest / "stale").exists()
+    # every README section a page includes is there (a renamed heading would fail the build)
+    readme = sources.readme.read_text()
+    for page in dest.glob("*.md"):
+        for marker in __import__("re").findall(r':(?:start-after|end-before): "(.*)"', page.read_text()):
+            assert marker in readme, f"{page.name} includes from {marker!r}, which README.md lacks"
+
+
+def test_build_refuses_to_replace_a_folder_it_did_not_build(tmp_path):
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "todo.txt").write_text("keep me")
+    with pytest.raises(S.SiteError, match="is not a site built by this command"):
+        S.build_site(mine, notebooks=["00"])
+    assert (mine / "todo.txt").read_text() == "keep me"
+    with pytest.raises(S.SiteError, match="names no notebook"):
+        S.build_site(tmp_path / "site", notebooks=["42"])
+    assert not (tmp_path / "site").exists()
+
+
+def test_cli_site_and_explore_options():
+    p = build_parser()
+    a = p.parse_args(["site", "--notebooks", "00", "07", "--jobs", "1"])
+    assert a.notebooks == ["00", "07"] and a.jobs == 1 and a.out == "site"
+    e = p.parse_args(["explore"])
+    assert e.ip == "127.0.0.1" and e.port == 8866 and not e.open       # this machine only, by default
+    with pytest.raises(SystemExit):
+        p.parse_args(["explore", "--port", "0"])
+
+
+def test_voila_config_binds_loopback_and_lets_an_oversized_upload_reach_the_kernel():
+    c = voila_config()
+    assert c.Voila.ip == "127.0.0.1" and c.Voila.port == 8866 and c.Voila.port_retries == 0
+    assert not c.Voila.open_browser
+    assert c.Voila.tornado_settings["websocket_max_message_size"] > MAX_UPLOAD_BYTES
+    assert c.MappingKernelManager.cull_idle_timeout > 0
+    assert APP_NOTEBOOK.is_file()
+    cells = json.loads(APP_NOTEBOOK.read_text())["cells"]
+    assert [c["cell_type"] for c in cells] == ["markdown", "code"]
+    assert all(not c.get("outputs") for c in cells)                       # committed without outputs
+
+
+def _wav(seconds: float) -> bytes:
+    buf = io.BytesIO()
+    wave = make_talk(1, "test", seconds=seconds + 1).audio[: int(seconds * SR)]
+    wavfile.write(buf, SR, (np.clip(wave, -1, 1) * 32767).astype(np.int16))
+    return buf.getvalue()
+
+
+@pytest.fixture(scope="module")
+def app_explorer(tiny50, test_split):
+    ex = AppExplorer(tiny50, test_split=test_split, mean_change=train_mean_change("ted_gesture"),
+                     n_noise_samples=0, max_upload_bytes=200_000, sampler="ddim", ddim_steps=10,
+                     eta=1.0, animate=False)
+    ex.build()
+    return ex
+
+
+def test_app_answers_once_the_page_is_connected(app_explorer):
+    ex = app_explorer
+    assert ex.result is None                          # nothing computed for the page while Voila executes
+    ex.page_ready.value = 1                           # what the page's jslink does when it connects
+    ex.check()
+    assert ex.result is not None and ex.result["settings"]["sampler"] == "ddim"
+    first = ex.result
+    ex.page_ready.value = 0
+    ex.page_ready.value = 1                           # a second signal does not recompute
+    assert ex.result is first
+    assert ex.widget.explorer is ex and ex.status in ex.interactive.children
+
+
+def test_app_refuses_oversized_and_non_audio_uploads_on_its_status_line(app_explorer):
+    ex = app_explorer
+    with pytest.raises(ValueError, match=r"upload 'big.wav' is 0.3 MB; the explorer takes audio files up to 0.191 MB"):
+        ex.load_upload({"name": "big.wav", "content": b"\0" * 300_000})
+    assert "big.wav" in ex.status.value and "#b00020" in ex.status.value
+    with pytest.raises(ValueError, match="is not audio that can be decoded"):
+        ex.load_upload({"name": "notes.txt", "content": b"not audio at all\n" * 20})
+    assert "notes.txt" in ex.status.value
+    audio = ex.load_upload({"name": "talk.wav", "content": _wav(2.0)})
+    assert ex.status.value == "" and abs(len(audio) - 2 * SR) <= 2 and ex.upload_name == "talk.wav"
+    r = ex.set_controls(source="upload")
+    assert "talk.wav" in r["label"] and r["truth"] is None
