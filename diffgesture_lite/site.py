@@ -27,12 +27,13 @@ import re
 import shutil
 import subprocess
 import sys
+import textwrap
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["SiteError", "SiteSources", "find_sources", "select_notebooks", "course_table", "overview",
-           "stage", "build_site"]
+           "stage", "failure_summary", "build_site"]
 
 NOTEBOOK_GLOB = "[0-9][0-9]_*.ipynb"
 _TABLE = re.compile(r"<!-- notebooks:start -->\n(.*?)<!-- notebooks:end -->", re.S)
@@ -150,6 +151,38 @@ def stage(sources: SiteSources, dest: Path, notebooks: list[Path]) -> list[str]:
     return [nb.name for nb in every if nb.name not in built]
 
 
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def failure_summary(lines: list[str]) -> str:
+    """What made a build fail, from sphinx-build's output: the notebook and its failing cell (from
+    the traceback file Sphinx names) or the warnings that ``-W`` made errors."""
+    text = _ANSI.sub("", "".join(lines))
+    failed = sorted({Path(m).name for m in re.findall(r"ExecutionError: (\S+\.ipynb)", text)})
+    parts = []
+    if failed:
+        parts.append(f"a cell of {', '.join(failed)} failed")
+        log = re.search(r"traceback has been saved in:\s*(\S+\.log)", text)
+        cell = ""
+        if log and Path(log.group(1)).is_file():
+            full = _ANSI.sub("", Path(log.group(1)).read_text(errors="replace"))
+            m = re.search(r"executing the following cell:\n\s*-{5,}\n(.*?)\n\s*-{5,}", full, re.S)
+            error_lines = re.findall(r"^\s*(\w+(?:Error|Exception|Exit|Interrupt)\b.*)$", full, re.M)
+            if m:
+                cell = textwrap.dedent(m.group(1)).strip() + "\n"
+            if error_lines:
+                cell += error_lines[-1].strip()
+            cell += f"\n(full traceback: {log.group(1)})"
+        parts.append(cell or "(run `pytest notebooks/NAME.ipynb` to see the failing cell)")
+    warnings = [ln.strip() for ln in text.splitlines() if re.search(r"\b(WARNING|ERROR|CRITICAL):", ln)]
+    warnings = [w for w in warnings if "without encryption" not in w]
+    if warnings:
+        parts.append("Sphinx warnings, treated as errors:\n" + "\n".join(warnings[:15]))
+    if not parts:
+        parts.append("\n".join(text.strip().splitlines()[-30:]))
+    return "\n".join(parts)
+
+
 def _check_out(out: Path) -> None:
     """``out`` may be replaced only if it is absent, empty or a site built before."""
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / _BUILT_MARK).is_file())):
@@ -187,12 +220,17 @@ def build_site(out: str | Path = "site", notebooks=None, root: str | Path | None
     cmd = [sys.executable, "-m", "sphinx", "-b", "html", "-W", "--keep-going", "-j", str(jobs),
            "-c", str(sources.docs), "-d", str(doctrees), *(["-q"] if quiet else []), str(src), str(html)]
     t = time.perf_counter()
-    done = subprocess.run(cmd, env=env, cwd=src, capture_output=quiet, text=True)
+    lines = []
+    with subprocess.Popen(cmd, env=env, cwd=src, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          errors="replace") as proc:
+        for line in proc.stdout:
+            lines.append(line)
+            if not quiet:
+                print(line, end="", flush=True)
     seconds = time.perf_counter() - t
-    if done.returncode != 0:
-        tail = "" if not quiet else "\n" + "\n".join((done.stdout + done.stderr).strip().splitlines()[-30:])
-        raise SiteError(f"the site build failed (sphinx-build exit status {done.returncode}; a failing "
-                        f"cell or a Sphinx warning, see above){tail}")
+    if proc.returncode != 0:
+        raise SiteError(f"the site build failed (sphinx-build exit status {proc.returncode}): "
+                        f"{failure_summary(lines)}")
     if out.exists():
         shutil.rmtree(out)
     out.parent.mkdir(parents=True, exist_ok=True)

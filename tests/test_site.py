@@ -155,3 +155,27 @@ def test_app_refuses_oversized_and_non_audio_uploads_on_its_status_line(app_expl
     assert ex.status.value == "" and abs(len(audio) - 2 * SR) <= 2 and ex.upload_name == "talk.wav"
     r = ex.set_controls(source="upload")
     assert "talk.wav" in r["label"] and r["truth"] is None
+
+
+@pytest.mark.site
+def test_a_failing_cell_fails_the_build(sources, tmp_path):
+    """A checkout whose only notebook fails in its second cell: the build stops with an error and
+    leaves no site (Sphinx and a kernel: ~15 s)."""
+    pytest.importorskip("myst_nb", reason='the site build needs its extra: pip install -e ".[site]"')
+    import shutil
+
+    root = tmp_path / "checkout"
+    shutil.copytree(sources.docs, root / "docs")
+    shutil.copy(sources.readme, root / "README.md")
+    (root / "notebooks").mkdir()
+    nb = {"nbformat": 4, "nbformat_minor": 5, "metadata": {"kernelspec": {"name": "python3", "language": "python",
+                                                                          "display_name": "Python 3"}},
+          "cells": [{"cell_type": "markdown", "id": "a", "metadata": {}, "source": ["# 00 · broken\n", "text"]},
+                    {"cell_type": "code", "id": "b", "metadata": {}, "execution_count": None, "outputs": [],
+                     "source": ["x = 1\n", "assert x == 2, 'the check of this cell fails'"]}]}
+    (root / "notebooks" / "00_overview.ipynb").write_text(json.dumps(nb))
+    with pytest.raises(S.SiteError, match="the site build failed") as e:
+        S.build_site(tmp_path / "site", root=root, jobs=1, work=tmp_path / "work", quiet=True)
+    assert "a cell of 00_overview.ipynb failed" in str(e.value)
+    assert "AssertionError: the check of this cell fails" in str(e.value)
+    assert not (tmp_path / "site").exists()
