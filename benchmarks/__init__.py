@@ -8,7 +8,7 @@ This module stays free of heavy imports, so the memory benchmark's subprocesses 
 """
 
 BENCHMARKS = ("data", "train_speed", "sampling", "noise", "paper_scale", "stabilizer_effect",
-              "memory", "notebooks")
+              "memory", "notebooks", "site_build", "explorer_latency")
 
 DESCRIPTIONS = {
     "data": "generating SyntheticCoSpeech windows on one core",
@@ -19,4 +19,6 @@ DESCRIPTIONS = {
     "stabilizer_effect": "jitter / FGD / BC of naive, thresholding, smooth; DDIM-50 vs DDPM-500",
     "memory": "peak RSS of a training run and of a sampling run, each in a fresh process",
     "notebooks": "wall time of each notebook under nbmake and of the whole pytest run",
+    "site_build": "wall time of python -m diffgesture_lite site (every notebook executed, HTML written)",
+    "explorer_latency": "seconds the explorer app takes in headless Chromium to answer a setting change",
 }

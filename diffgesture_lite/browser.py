@@ -267,6 +267,14 @@ class ExplorerPage:
         readout.send_keys(Keys.CONTROL, "a")
         readout.send_keys(str(value), Keys.ENTER)
 
+    def type_into_text(self, label: str, value) -> None:
+        """Replace the text of the box labelled ``label`` with ``value`` and press Enter."""
+        from selenium.webdriver.common.keys import Keys
+
+        box = self._control(label, "input")
+        box.send_keys(Keys.CONTROL, "a")
+        box.send_keys(str(value), Keys.ENTER)
+
     def toggle(self, label: str, button: str) -> None:
         """Click the button ``button`` of the toggle buttons labelled ``label``."""
         from selenium.webdriver.common.by import By
