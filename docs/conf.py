@@ -33,6 +33,7 @@ nb_execution_raise_on_error = True     # a failing cell fails the build
 nb_execution_show_tb = True            # ... and the log shows its traceback
 nb_merge_streams = True
 nb_output_stderr = "remove"            # progress bars and library warnings are not course content
+nb_render_markdown_format = "myst"     # display(Markdown(...)) outputs with tables and math
 
 # -- HTML ------------------------------------------------------------------------------------------
 html_theme = "furo"

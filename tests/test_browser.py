@@ -112,13 +112,15 @@ def test_site_pages_render_their_figures(site, driver, base):
         assert "Traceback" not in text, f"{name}: a traceback on the page"
         # math: MathJax (bundled) typesets every formula, with no network
         n_math = driver.execute_script("return document.querySelectorAll('article .math').length")
-        if n_math:
+        typeset, deadline = 0, time.monotonic() + 30
+        while n_math and typeset < n_math and time.monotonic() < deadline:   # MathJax typesets after load
             typeset = driver.execute_script("return document.querySelectorAll('article mjx-container').length")
-            assert typeset >= n_math, f"{name}: {n_math} formulas, {typeset} typeset by MathJax"
+            time.sleep(0.1)
+        assert typeset >= n_math, f"{name}: {n_math} formulas, {typeset} typeset by MathJax"
         counts[name] = len(imgs)
         if mode == "file" and name != "index":
             driver.execute_script("const i = document.querySelector('article .cell_output img');"
-                                  "if (i) i.scrollIntoView({block: 'center'});")
+                                  "if (i) i.scrollIntoView({block: 'center', behavior: 'instant'});")
             driver.save_screenshot(str(OUT / f"site_{name}.png"))
     assert counts["index"] >= 1                                          # the README's demo GIF
     for nb in NOTEBOOKS:
@@ -173,7 +175,7 @@ def test_site_navigation_links_resolve(site, driver, base):
         nxt = driver.find_elements("css selector", "a.next-page")
         if not nxt:
             break
-        nxt[0].click()
+        driver.execute_script("arguments[0].scrollIntoView({block: 'center', behavior: 'instant'}); arguments[0].click();", nxt[0])
         _load(driver, driver.current_url)
         walked.append(Path(urllib.parse.urlparse(driver.current_url).path).stem)
     assert walked == pages[1:], walked
