@@ -35,8 +35,9 @@ _BROWSERS = ("chromium", "chromium-browser", "google-chrome", "google-chrome-sta
 def find_chromium() -> tuple[str | None, str | None]:
     """(browser, chromedriver) paths: ``DGL_CHROMIUM`` / ``DGL_CHROMEDRIVER``, else the first found
     on PATH (Debian: /usr/bin/chromium and /usr/bin/chromedriver)."""
-    browser = os.environ.get("DGL_CHROMIUM") or next(filter(None, map(shutil.which, _BROWSERS)), None)
-    driver = os.environ.get("DGL_CHROMEDRIVER") or shutil.which("chromedriver")
+    named = os.environ.get("DGL_CHROMIUM")
+    browser = shutil.which(named) if named else next(filter(None, map(shutil.which, _BROWSERS)), None)
+    driver = shutil.which(os.environ.get("DGL_CHROMEDRIVER") or "chromedriver")
     return browser, driver
 
 

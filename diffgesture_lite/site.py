@@ -199,6 +199,11 @@ def build_site(out: str | Path = "site", notebooks=None, root: str | Path | None
     staging and doctree folder (default ``build/site`` in the checkout). Raises
     :class:`SiteError` with the log's last lines if a cell fails or Sphinx warns.
     """
+    import importlib.util
+
+    missing = [m for m in ("sphinx", "myst_nb", "furo", "sphinx-mathjax-offline") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise SiteError(f"the course site needs {', '.join(missing)}: pip install -e \".[site]\"")
     sources = find_sources(root)
     chosen = select_notebooks(sources, notebooks)
     out = Path(out).resolve()
