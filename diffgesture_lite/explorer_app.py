@@ -95,8 +95,9 @@ class AppExplorer(Explorer):
             inner = super().build()          # interactive's first call returns at once: no outputs
         # a status line under the controls: a refused upload or setting is said where one looks
         self.status = W.HTML("")
-        upload, grid, out = self.interactive.children
-        self.interactive.children = (upload, grid, self.status, out)
+        children = list(self.interactive.children)                 # (upload, controls, ..., output)
+        children.insert(children.index(self.interactive.out), self.status)
+        self.interactive.children = tuple(children)
         self.compute()                       # warm up (librosa's numba code, caches): ~5 s once
         self._page_answered = False
         with self.interactive.out:
