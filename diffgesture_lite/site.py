@@ -201,13 +201,13 @@ def build_site(out: str | Path = "site", notebooks=None, root: str | Path | None
     """
     import importlib.util
 
+    out = Path(out).resolve()
+    _check_out(out)           # first: a folder the user gave is never touched, whatever else is wrong
+    sources = find_sources(root)
+    chosen = select_notebooks(sources, notebooks)
     missing = [m for m in ("sphinx", "myst_nb", "furo", "sphinx-mathjax-offline") if importlib.util.find_spec(m) is None]
     if missing:
         raise SiteError(f"the course site needs {', '.join(missing)}: pip install -e \".[site]\"")
-    sources = find_sources(root)
-    chosen = select_notebooks(sources, notebooks)
-    out = Path(out).resolve()
-    _check_out(out)
     work = Path(work).resolve() if work else sources.root / "build" / "site"
     # Sphinx writes into work/html, myst-nb its executed notebooks beside it (work/jupyter_execute);
     # the finished site then moves to ``out``
