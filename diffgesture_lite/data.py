@@ -328,6 +328,18 @@ def _check_voice(voice: str) -> str:
     return voice
 
 
+def _talk_draws(index: int, split: str, seconds: float, seed: int):
+    """The random draws of talk ``index``, in order: (rng, speaker, style, script, sway phase).
+
+    ``rng`` is left where the plain voice's audio continues drawing from it.
+    """
+    rng = np.random.default_rng([seed, _check_split(split), index])
+    spk = int(rng.integers(N_SPEAKERS))
+    style = speaker_styles(seed)[spk]
+    script = _script(rng, seconds)
+    return rng, spk, style, script, float(rng.uniform(0, 2 * np.pi))
+
+
 def make_talk(index: int, split: str = "train", skeleton: str | Skeleton = "ted_gesture",
               seconds: float = 16.0, seed: int = 0, with_audio: bool = True, voice: str = "plain") -> Talk:
     """Generate talk ``index`` of ``split``; the same arguments always give the same talk.
@@ -341,11 +353,8 @@ def make_talk(index: int, split: str = "train", skeleton: str | Skeleton = "ted_
         raise ValueError(f"talk seconds must be at least {N_POSES / FPS:.3f} (one clip), got {seconds}")
     if index < 0:
         raise ValueError(f"talk index must be >= 0, got {index}")
-    rng = np.random.default_rng([seed, _check_split(split), index])
-    spk = int(rng.integers(N_SPEAKERS))
-    style = speaker_styles(seed)[spk]
-    script = _script(rng, seconds)
-    dirs = _render_motion(script, style, seconds, sk, phase=float(rng.uniform(0, 2 * np.pi)))
+    rng, spk, style, script, phase = _talk_draws(index, split, seconds, seed)
+    dirs = _render_motion(script, style, seconds, sk, phase=phase)
     if not with_audio:
         audio = np.zeros(0, np.float32)
     elif voice == "plain":
@@ -372,16 +381,9 @@ def performed_by(script_talk: int, speaker_talk: int, split: str = "train", skel
     ``performed_by(i, i)`` is talk ``i``'s own ``dirs``.
     """
     sk = get_skeleton(skeleton)
-    k = _check_split(split)
-
-    def parts(index):
-        rng = np.random.default_rng([seed, k, index])       # the draws of make_talk, in its order
-        style = speaker_styles(seed)[int(rng.integers(N_SPEAKERS))]
-        script = _script(rng, seconds)
-        return style, script, float(rng.uniform(0, 2 * np.pi))
-
-    style, _, phase = parts(speaker_talk)
-    return _render_motion(parts(script_talk)[1], style, seconds, sk, phase=phase)
+    _, _, style, _, phase = _talk_draws(speaker_talk, split, seconds, seed)
+    script = _talk_draws(script_talk, split, seconds, seed)[3]
+    return _render_motion(script, style, seconds, sk, phase=phase)
 
 
 @functools.lru_cache(maxsize=8)
