@@ -15,7 +15,8 @@ DESCRIPTIONS = {
     "train_speed": "tiny-preset training steps/s at batch 32, encoder vs denoiser, GFLOP/s",
     "sampling": "clips/s for DDPM-500 and DDIM-50, and the sampler's overhead per step",
     "noise": "smooth-sampling noise: the authors' per-frame loop vs the vectorised Smooth.sample",
-    "paper_scale": "seconds per clip of the ted_gesture model (DDPM-500, guidance, 2 threads)",
+    "paper_scale": "ted_gesture DDPM-500: ours vs the authors' sampling loop timed in turns (batch 1/32, "
+                   "1/2 threads), where a step's time goes, inference_mode, torch.compile",
     "stabilizer_effect": "jitter / FGD / BC of naive, thresholding, smooth; DDIM-50 vs DDPM-500",
     "memory": "peak RSS of a training run and of a sampling run, each in a fresh process",
     "notebooks": "wall time of each notebook under nbmake and of the whole pytest run",

@@ -23,7 +23,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="small repeats and fewer steps, for a smoke test; JSON to results/quick/, README untouched")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for every benchmark, overriding their own choice (default: torch's "
-                        "default; data uses 1 and paper_scale 2 as specified)")
+                        "default; data uses 1, paper_scale times 1 and 2)")
     p.add_argument("--model", default=None, help="checkpoint folder (default: the package's shipped tiny model)")
     p.add_argument("--ae", default=None, help="FGD auto-encoder path stem (default: the package's pose_ae)")
     p.add_argument("--no-readme", action="store_true", help="do not regenerate the README table")

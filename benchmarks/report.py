@@ -94,6 +94,8 @@ def results_table(results: list[dict]) -> str:
             cells = (name, measure, r["display"], r["target"] or "—", _status(r))
             lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
         threads = res.get("settings", {}).get("threads")
+        if isinstance(threads, list):    # a benchmark timed at several thread counts
+            threads = "/".join(str(t) for t in threads)
         when = (f"{threads} thread{'s' if threads != 1 else ''}, " if threads else "") + res["started"][:10]
         machines.setdefault(_machine_line(res["machine"]), []).append(f"{name} ({when})")
     lines.append("")

@@ -81,16 +81,30 @@ def time_repeats(fn: Callable[[], object], repeats: int, warmup: int = 1, number
     return out
 
 
-def time_interleaved(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 1) -> dict[str, list[float]]:
+def time_interleaved(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 1, rotate: bool = False,
+                     cpu: dict[str, list[float]] | None = None) -> dict[str, list[float]]:
     """Like :func:`time_repeats` for several functions, taking turns in every repeat, so that a
-    change in the machine's load hits all of them alike (for ratios between them)."""
+    change in the machine's load hits all of them alike (for ratios between them).
+
+    ``rotate`` shifts the order by one each repeat (A B, B A, ... for two), so that none always
+    goes first. If ``cpu`` is a dict it also receives the process CPU seconds of every call: on a
+    busy machine these move less than wall seconds with one thread (with more, they include the
+    time threads spin waiting for each other).
+    """
     for _ in range(warmup):
         for fn in fns.values():
             fn()
     out = {k: [] for k in fns}
-    for _ in range(repeats):
-        for k, fn in fns.items():
-            out[k].append(time_once(fn))
+    if cpu is not None:
+        cpu.update({k: [] for k in fns})
+    keys = list(fns)
+    for i in range(repeats):
+        order = keys[i % len(keys):] + keys[: i % len(keys)] if rotate else keys
+        for k in order:
+            c = time.process_time()
+            out[k].append(time_once(fns[k]))
+            if cpu is not None:
+                cpu[k].append(time.process_time() - c)
     return out
 
 
