@@ -164,14 +164,38 @@ def side_by_side(model: DiffGesture, B: int, repeats: int, breakdown: bool) -> d
     cpu: dict = {}
     times = time_interleaved(fns, repeats, warmup=0, rotate=True, cpu=cpu)
     out = _summary(times, cpu, {"speedup": ("authors", "ours")})
-    if breakdown:
-        s = {k: v["median"] for k, v in out["seconds"].items()}
-        forward = s["bare_forwards"] / n_bare                                 # one forward at batch 2
-        per_step = (s["ours"] - s["context"]) / T                             # one guided step
-        out["breakdown"] = {"forwards_timed": n_bare, "forward_ms_per_step": forward * 1e3,
-                            "step_ms": per_step * 1e3, "rest_ms_per_step": (per_step - forward) * 1e3,
-                            "context_ms": s["context"] * 1e3, "forward_share": forward / per_step}
+    if breakdown:   # per repeat (the calls of one repeat ran under the same load), then the median
+        out["breakdown"] = {"forwards_timed": n_bare, "context_ms": out["seconds"]["context"]["median"] * 1e3}
+        for clock, t in (("wall", times), ("cpu", cpu)):
+            forward = [f / n_bare for f in t["bare_forwards"]]                  # one forward at batch 2
+            step = [(a - c) / T for a, c in zip(t["ours"], t["context"])]      # one guided step
+            out["breakdown"][clock] = {
+                "forward_ms_per_step": statistics.median(forward) * 1e3, "step_ms": statistics.median(step) * 1e3,
+                "forward_share": ratio_stats(forward, step)}
     return out
+
+
+def profile_forward(model: DiffGesture, calls: int = 20, top: int = 8) -> dict:
+    """The operators of the guided forward at batch 1 (one denoiser call at batch 2) by self CPU
+    time under ``torch.profiler``, their share of it and their count per forward."""
+    from torch.profiler import ProfilerActivity, profile
+
+    cfg, T = model.cfg, model.schedule.num_steps
+    seed, audio = inputs(cfg, 1)
+    with torch.no_grad():
+        both = torch.cat([model.context(seed, audio), model.null(1)], 0)          # (2, N, ctx_dim)
+        x2, beta2 = torch.randn(2, cfg.n_poses, cfg.pose_dim), model.schedule.betas[torch.full((2,), T // 2)]
+        model.denoiser(x2, beta2, both)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(calls):
+                model.denoiser(x2, beta2, both)
+    ops = [e for e in prof.key_averages() if e.self_cpu_time_total > 0]
+    total = sum(e.self_cpu_time_total for e in ops)
+    ops.sort(key=lambda e: -e.self_cpu_time_total)
+    return {"calls": calls, "operators_per_forward": sum(e.count for e in ops) / calls,
+            "self_cpu_ms_per_forward": total / calls / 1e3,
+            "top": [{"op": e.key, "share": e.self_cpu_time_total / total, "count_per_forward": e.count / calls}
+                    for e in ops[:top]]}
 
 
 def options(model: DiffGesture, threads: tuple[int, ...], repeats: int) -> dict:
@@ -283,6 +307,7 @@ def run(opts: Options) -> dict:
         beta2 = model.schedule.betas[torch.full((2,), FULL_STEPS // 2)]
         flops_step = count_flops(lambda: model.denoiser(x2, beta2, both))
         ceiling = matmul_gflops(repeats=opts.pick(20, 5))
+        prof = profile_forward(model)
     ceiling_s = flops_step["total"] * FULL_STEPS / (ceiling["gflops"] * 1e9)
     main = side[f"threads_{th_main}_batch_1"]
     per_clip = main["seconds"]["ours"]["median"] * main["scale_to_500"]
@@ -306,10 +331,17 @@ def run(opts: Options) -> dict:
                      f"{sec['ours']['median'] * k:.3g} s, authors {sec['authors']['median'] * k:.3g} s per batch{under}"))
     for th in threads:
         b = side[f"threads_{th}_batch_1"]["breakdown"]
+        w, c = b["wall"], b["cpu"]
         rows.append(row(f"denoiser forward share of a guided step, batch 1, {_threads(th)}",
-                        100 * b["forward_share"], "%",
-                        note=f"forward {b['forward_ms_per_step']:.3g} ms of a {b['step_ms']:.3g} ms step (its FLOPs "
-                             f"alone: {forward_flop_ms:.3g} ms at the matmul rate){under}"))
+                        100 * w["forward_share"]["median"], "%",
+                        note=f"forward {w['forward_ms_per_step']:.3g} ms of a {w['step_ms']:.3g} ms step, per-repeat "
+                             f"range {100 * w['forward_share']['min']:.0f}-{100 * w['forward_share']['max']:.0f}%; CPU time "
+                             f"{100 * c['forward_share']['median']:.0f}%; its FLOPs alone: {forward_flop_ms:.3g} ms at "
+                             f"the matmul rate{under}"))
+    top = prof["top"][0]
+    rows.append(row("operators per guided forward, batch 1", prof["operators_per_forward"], "",
+                    note=f"{prof['self_cpu_ms_per_forward']:.3g} ms self CPU time under the profiler; largest: "
+                         f"{top['op']} {100 * top['share']:.0f}%"))
     for th, o in opt["per_threads"].items():
         im = o["inference_mode_speedup"]
         rows.append(row(f"no_grad / inference_mode sampling, batch 1, {_threads(th)}", im["median"], "x",
@@ -337,7 +369,7 @@ def run(opts: Options) -> dict:
                                "speed-up = authors / ours per repeat, median and spread over repeats; wall "
                                "and process CPU seconds",
                      "not_measured": "CUDA graphs (no GPU on this machine)"},
-        "measurements": {"equivalence": eq, "side_by_side": side, "options": opt,
+        "measurements": {"equivalence": eq, "side_by_side": side, "options": opt, "profile_forward": prof,
                          "flops_per_guided_step": flops_step, "matmul": ceiling, "ceiling_seconds_per_clip": ceiling_s,
                          "seconds_per_clip": per_clip, "fraction_of_ceiling": ceiling_s / per_clip},
         "rows": rows,
