@@ -22,10 +22,12 @@ What the authors' sampler does, and so what :func:`authors_sample` does, step by
   blocks and weights: what is compared is the loop around them);
 * the reverse step with their coefficients, ``c0 = 1 / sqrt(alpha_t)``,
   ``c1 = (1 - alpha_t) / sqrt(1 - alphabar_t)``, ``x_{t-1} = c0 (x_t - c1 eps) + sigma_t z`` with
-  ``sigma_t^2 = (1 - alphabar_{t-1}) / (1 - alphabar_t) beta_t``.
+  ``sigma_t^2 = (1 - alphabar_{t-1}) / (1 - alphabar_t) beta_t`` read off the schedule's table
+  (REFERENCE.md gives the formula, not where it is computed; a table is the cheaper choice, so
+  the authors' loop is not charged for work it may not do).
 
 It runs under ``torch.no_grad`` like :meth:`DiffGesture.sample`, and draws every random number
-from the ``generator`` it is given (the authors' code uses torch's global generator).
+from the ``generator`` it is given.
 
 Same weights and the same noise give the same sample as ``DiffGesture.sample`` to float
 tolerance; the same *generator* does not, because the two draw the noise of 1 < t < t0 in
@@ -34,13 +36,12 @@ different orders and shapes (a discarded full z, then 1 + N draws of (B, 1, C), 
 (1, N, C) draw than for N draws of (1, 1, C)). :func:`replay` hands the noise the authors' loop
 drew to ``DiffGesture.sample`` so that the two can be compared number for number; with
 ``t0 = 1`` (no per-frame region) the same generator gives the same draws as the ``naive``
-strategy. The small difference that remains comes from ``1 - alpha_t`` in float32, which the
-package reads off its ``betas`` buffer instead.
+strategy. The small difference that remains is float32 round-off: the authors' ``1 - alpha_t``
+and ``1 - alphabar_t`` are taken in float32, where the package reads ``beta_t`` and
+``sqrt(1 - alphabar_t)`` off buffers computed in float64.
 """
 
 from __future__ import annotations
-
-import math
 
 import torch
 
@@ -122,8 +123,8 @@ def authors_sample(model: DiffGesture, seed_poses: torch.Tensor, audio: torch.Te
             z = authors_noise((B, N, C), t, t0, generator)
             if record is not None:
                 record["z"][t] = z
-            alpha, alpha_bar, beta_t = sched.alphas[t], sched.alpha_bars[t], sched.betas[t]
-            sigma = ((1 - sched.alpha_bars[t - 1]) / (1 - alpha_bar) * beta_t).sqrt()
+            alpha, alpha_bar = sched.alphas[t], sched.alpha_bars[t]
+            sigma = sched.sigmas[t]            # sqrt((1 - alphabar_{t-1}) / (1 - alphabar_t) beta_t), precomputed
             c0 = 1.0 / torch.sqrt(alpha)
             c1 = (1 - alpha) / torch.sqrt(1 - alpha_bar)
             beta = sched.betas[[t] * B]                                        # (B,)
@@ -155,6 +156,6 @@ class _Replay(Smooth):
 def replay(record: dict, num_steps: int) -> dict:
     """Keywords for :meth:`DiffGesture.sample` that reuse the noise of an :func:`authors_sample`
     call with ``record=``: ``x_T`` and a strategy that returns its z(t)."""
-    if not {"x_T", "z"} <= set(record) or math.prod(record["x_T"].shape) == 0:
+    if not isinstance(record, dict) or not {"x_T", "z"} <= set(record):
         raise ValueError("replay needs the record of an authors_sample call (keys 'x_T' and 'z')")
     return {"x_T": record["x_T"], "strategy": _Replay(record["z"], num_steps)}
