@@ -95,3 +95,18 @@ def test_ratio_stats_pairs_the_repeats():
     assert r["per_repeat"] == [2.0, 1.0, 3.0]
     assert (r["median"], r["min"], r["max"]) == (2.0, 1.0, 3.0)
     assert r["q1"] <= r["median"] <= r["q3"]
+
+
+def test_turns_rotate_and_keep_cpu_time():
+    """paper_scale times ours and theirs in turns whose order rotates, with CPU seconds beside wall."""
+    from benchmarks.timing import time_interleaved
+
+    calls = []
+    cpu = {}
+    times = time_interleaved({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, repeats=3,
+                             warmup=0, rotate=True, cpu=cpu)
+    assert calls == ["a", "b", "b", "a", "a", "b"]
+    assert set(cpu) == set(times) == {"a", "b"} and all(len(v) == 3 for v in (*cpu.values(), *times.values()))
+    calls.clear()
+    time_interleaved({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, repeats=2, warmup=0)
+    assert calls == ["a", "b", "a", "b"]
