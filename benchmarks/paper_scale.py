@@ -299,25 +299,32 @@ def run(opts: Options) -> dict:
             side[f"threads_{th}_batch_{B}"] = r
     opt = options(with_steps(model, OPTION_STEPS), threads, repeats=opts.pick(6, 3))
 
-    th_main = threads[-1]
-    with num_threads(th_main), torch.no_grad():
-        seed, audio = inputs(cfg, 1)
-        both = torch.cat([model.context(seed, audio), model.null(1)], 0)
-        x2 = torch.randn(2, cfg.n_poses, cfg.pose_dim)
-        beta2 = model.schedule.betas[torch.full((2,), FULL_STEPS // 2)]
+    ceilings, prof = {}, None
+    seed, audio = inputs(cfg, 1)
+    with torch.no_grad():
+        both = torch.cat([model.context(seed, audio), model.null(1)], 0)        # (2, N, ctx_dim)
+    x2 = torch.randn(2, cfg.n_poses, cfg.pose_dim)
+    beta2 = model.schedule.betas[torch.full((2,), FULL_STEPS // 2)]
+    with torch.no_grad():
         flops_step = count_flops(lambda: model.denoiser(x2, beta2, both))
-        ceiling = matmul_gflops(repeats=opts.pick(20, 5))
+    for th in threads:
+        with num_threads(th):
+            mm = matmul_gflops(repeats=opts.pick(20, 5))
+            r = side[f"threads_{th}_batch_1"]
+            per_clip = r["seconds"]["ours"]["median"] * r["scale_to_500"]
+            ceiling_s = flops_step["total"] * FULL_STEPS / (mm["gflops"] * 1e9)
+            ceilings[th] = {"matmul": mm, "ceiling_seconds_per_clip": ceiling_s, "seconds_per_clip": per_clip,
+                            "forward_flop_ms": flops_step["total"] / (mm["gflops"] * 1e9) * 1e3,
+                            "time_per_clip_over_ceiling": per_clip / ceiling_s}
+    with num_threads(threads[0]):
         prof = profile_forward(model)
-    ceiling_s = flops_step["total"] * FULL_STEPS / (ceiling["gflops"] * 1e9)
-    main = side[f"threads_{th_main}_batch_1"]
-    per_clip = main["seconds"]["ours"]["median"] * main["scale_to_500"]
-    forward_flop_ms = flops_step["total"] / (ceiling["gflops"] * 1e9) * 1e3
 
     under = (f"; under contention (load {busy['load_average_1min']:.1f} on {busy['cpus']} CPUs)"
              if busy["contended"] else "")
 
     def spread(r: dict) -> str:
-        return f"median of {r['repeats']} alternating repeats, range {r['min']:.3f}-{r['max']:.3f}"
+        noisy = "too noisy to read (repeats differ by over 25%): " if r["max"] > 1.25 * r["min"] else ""
+        return f"{noisy}median of {r['repeats']} alternating repeats, range {r['min']:.3f}-{r['max']:.3f}"
 
     rows = []
     for th in threads:
@@ -336,17 +343,17 @@ def run(opts: Options) -> dict:
                         100 * w["forward_share"]["median"], "%",
                         note=f"forward {w['forward_ms_per_step']:.3g} ms of a {w['step_ms']:.3g} ms step, per-repeat "
                              f"range {100 * w['forward_share']['min']:.0f}-{100 * w['forward_share']['max']:.0f}%; CPU time "
-                             f"{100 * c['forward_share']['median']:.0f}%; its FLOPs alone: {forward_flop_ms:.3g} ms at "
-                             f"the matmul rate{under}"))
+                             f"{100 * c['forward_share']['median']:.0f}%; its FLOPs alone: "
+                             f"{ceilings[th]['forward_flop_ms']:.3g} ms at the matmul rate{under}"))
     top = prof["top"][0]
-    rows.append(row("operators per guided forward, batch 1", prof["operators_per_forward"], "",
+    rows.append(row(f"operators per guided forward, batch 1, {_threads(threads[0])}", prof["operators_per_forward"], "",
                     note=f"{prof['self_cpu_ms_per_forward']:.3g} ms self CPU time under the profiler; largest: "
                          f"{top['op']} {100 * top['share']:.0f}%"))
     for th, o in opt["per_threads"].items():
         im = o["inference_mode_speedup"]
         rows.append(row(f"no_grad / inference_mode sampling, batch 1, {_threads(th)}", im["median"], "x",
                         note=f"{OPTION_STEPS}-step chains, {spread(im)}; CPU time "
-                             f"{o['inference_mode_speedup_cpu']['median']:.3f}x"))
+                             f"{o['inference_mode_speedup_cpu']['median']:.3f}x{under}"))
         if "compile_speedup" in o:
             c = o["compile_speedup"]
             rows.append(row(f"eager / torch.compile denoiser, batch 1, {_threads(th)}", c["median"], "x",
@@ -354,13 +361,14 @@ def run(opts: Options) -> dict:
                                  f"compiled in {opt['compile']['seconds']:.0f} s; opt-in{under}"))
     if "error" in opt["compile"]:
         rows.append(row("torch.compile denoiser (opt-in)", None, note=f"failed: {opt['compile']['error']}"))
-    rows += [
-        row(f"DDPM-500 seconds per clip (ours), batch 1, {_threads(th_main)}", per_clip, "s",
-            note=f"guidance {cfg.guidance}{under}"),
-        row("ceiling: FLOPs of 500 guided steps / matmul rate", ceiling_s, "s",
-            note=f"{flops_step['total'] / 1e6:.0f} MFLOP per step, {ceiling['gflops']:.3g} GFLOP/s"),
-        row("time per clip / ceiling", per_clip / ceiling_s, "x"),
-    ]
+    for th, c in ceilings.items():
+        rows += [
+            row(f"DDPM-500 seconds per clip (ours), batch 1, {_threads(th)}", c["seconds_per_clip"], "s",
+                note=f"guidance {cfg.guidance}{under}"),
+            row(f"ceiling: FLOPs of 500 guided steps / matmul rate, {_threads(th)}", c["ceiling_seconds_per_clip"], "s",
+                note=f"{flops_step['total'] / 1e6:.0f} MFLOP per step, {c['matmul']['gflops']:.3g} GFLOP/s"),
+            row(f"time per clip / ceiling, {_threads(th)}", c["time_per_clip_over_ceiling"], "x"),
+        ]
     return {
         "settings": {"preset": "ted_gesture", "n_parameters": model.n_parameters(), "threads": list(threads),
                      "batches": list(BATCHES), "guidance": cfg.guidance, "noise": "smooth (default), t0 = 25",
@@ -370,7 +378,6 @@ def run(opts: Options) -> dict:
                                "and process CPU seconds",
                      "not_measured": "CUDA graphs (no GPU on this machine)"},
         "measurements": {"equivalence": eq, "side_by_side": side, "options": opt, "profile_forward": prof,
-                         "flops_per_guided_step": flops_step, "matmul": ceiling, "ceiling_seconds_per_clip": ceiling_s,
-                         "seconds_per_clip": per_clip, "fraction_of_ceiling": ceiling_s / per_clip},
+                         "flops_per_guided_step": flops_step, "ceiling": ceilings},
         "rows": rows,
     }
