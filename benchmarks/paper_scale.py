@@ -319,65 +319,88 @@ def run(opts: Options) -> dict:
     with num_threads(threads[0]):
         prof = profile_forward(model)
 
+    settings = {"preset": "ted_gesture", "n_parameters": model.n_parameters(), "threads": list(threads),
+                "batches": list(BATCHES), "guidance": cfg.guidance, "noise": "smooth (default), t0 = 25",
+                "steps_timed": steps, "repeats": repeats, "option_steps": OPTION_STEPS, "contention": busy,
+                "timing": "ours and the authors' loop in turns within every repeat (the order rotating); "
+                          "speed-up = authors / ours per repeat, median and spread over repeats; wall "
+                          "and process CPU seconds",
+                "not_measured": "CUDA graphs (no GPU on this machine)"}
+    measurements = {"equivalence": eq, "side_by_side": side, "options": opt, "profile_forward": prof,
+                    "flops_per_guided_step": flops_step, "ceiling": ceilings}
+    return {"settings": settings, "measurements": measurements, "rows": make_rows(settings, measurements)}
+
+
+def _noisy(r: dict) -> str:
+    return "too noisy to read (repeats differ by over 25%): " if r["max"] > 1.25 * r["min"] else ""
+
+
+def _spread(r: dict) -> str:
+    return f"{_noisy(r)}median of {r['repeats']} alternating repeats, range {r['min']:.3f}-{r['max']:.3f}"
+
+
+def make_rows(settings: dict, m: dict) -> list[dict]:
+    """The README rows from a result's settings and measurements (JSON keys: thread counts as
+    strings after a round trip, so they are looked up by ``str``)."""
+    busy, threads, guidance = settings["contention"], settings["threads"], settings["guidance"]
     under = (f"; under contention (load {busy['load_average_1min']:.1f} on {busy['cpus']} CPUs)"
              if busy["contended"] else "")
+    both = " / ".join(str(th) for th in threads) + f" thread{'s' if threads != [1] else ''}"
+    side, opt, ceil = m["side_by_side"], m["options"], {str(k): v for k, v in m["ceiling"].items()}
+    per_th = {str(k): v for k, v in opt["per_threads"].items()}
 
-    def spread(r: dict) -> str:
-        noisy = "too noisy to read (repeats differ by over 25%): " if r["max"] > 1.25 * r["min"] else ""
-        return f"{noisy}median of {r['repeats']} alternating repeats, range {r['min']:.3f}-{r['max']:.3f}"
+    def several(fmt, values):
+        return " / ".join(fmt(v) for v in values)
 
     rows = []
     for th in threads:
-        for B in BATCHES:
+        for B in settings["batches"]:
             r = side[f"threads_{th}_batch_{B}"]
             sec, k = r["seconds"], r["scale_to_500"]
             scaled = f"{r['steps_timed']} steps timed, x{k:g}; " if k != 1 else ""
             rows.append(row(
                 f"authors' loop / ours, DDPM-500, batch {B}, {_threads(th)}", r["speedup"]["median"], "x",
-                note=f"{scaled}{spread(r['speedup'])}; CPU time {r['speedup_cpu']['median']:.3f}x; ours "
+                display=f"{r['speedup']['median']:.2f}x",
+                note=f"{scaled}{_spread(r['speedup'])}; CPU time {r['speedup_cpu']['median']:.3f}x; ours "
                      f"{sec['ours']['median'] * k:.3g} s, authors {sec['authors']['median'] * k:.3g} s per batch{under}"))
-    for th in threads:
-        b = side[f"threads_{th}_batch_1"]["breakdown"]
-        w, c = b["wall"], b["cpu"]
-        rows.append(row(f"denoiser forward share of a guided step, batch 1, {_threads(th)}",
-                        100 * w["forward_share"]["median"], "%",
-                        note=f"forward {w['forward_ms_per_step']:.3g} ms of a {w['step_ms']:.3g} ms step, per-repeat "
-                             f"range {100 * w['forward_share']['min']:.0f}-{100 * w['forward_share']['max']:.0f}%; CPU time "
-                             f"{100 * c['forward_share']['median']:.0f}%; its FLOPs alone: "
-                             f"{ceilings[th]['forward_flop_ms']:.3g} ms at the matmul rate{under}"))
-    top = prof["top"][0]
-    rows.append(row(f"operators per guided forward, batch 1, {_threads(threads[0])}", prof["operators_per_forward"], "",
+    b = [side[f"threads_{th}_batch_1"]["breakdown"] for th in threads]
+    rows.append(row(
+        f"denoiser forward share of a guided step, batch 1, {both}", 100 * b[0]["wall"]["forward_share"]["median"], "%",
+        display=several(lambda x: f"{100 * x['wall']['forward_share']['median']:.0f}%", b),
+        note="forward " + several(lambda x: f"{x['wall']['forward_ms_per_step']:.3g}", b) + " ms of a "
+             + several(lambda x: f"{x['wall']['step_ms']:.3g}", b) + " ms step; CPU time "
+             + several(lambda x: f"{100 * x['cpu']['forward_share']['median']:.0f}%", b) + "; its FLOPs alone: "
+             + several(lambda th: f"{ceil[str(th)]['forward_flop_ms']:.3g}", threads) + f" ms at the matmul rate{under}"))
+    prof = m["profile_forward"]
+    rows.append(row(f"operators per guided forward, batch 1, {_threads(threads[0])}", prof["operators_per_forward"],
                     note=f"{prof['self_cpu_ms_per_forward']:.3g} ms self CPU time under the profiler; largest: "
-                         f"{top['op']} {100 * top['share']:.0f}%"))
-    for th, o in opt["per_threads"].items():
-        im = o["inference_mode_speedup"]
-        rows.append(row(f"no_grad / inference_mode sampling, batch 1, {_threads(th)}", im["median"], "x",
-                        note=f"{OPTION_STEPS}-step chains, {spread(im)}; CPU time "
-                             f"{o['inference_mode_speedup_cpu']['median']:.3f}x{under}"))
-        if "compile_speedup" in o:
-            c = o["compile_speedup"]
-            rows.append(row(f"eager / torch.compile denoiser, batch 1, {_threads(th)}", c["median"], "x",
-                            note=f"{OPTION_STEPS}-step chains, {spread(c)}; CPU time {o['compile_speedup_cpu']['median']:.3f}x; "
-                                 f"compiled in {opt['compile']['seconds']:.0f} s; opt-in{under}"))
+                         f"{prof['top'][0]['op']} {100 * prof['top'][0]['share']:.0f}%"))
+    for key, what, extra in (("inference_mode_speedup", "no_grad / inference_mode sampling", ""),
+                             ("compile_speedup", "eager / torch.compile denoiser", "; opt-in")):
+        found = [per_th[str(th)][key] for th in threads if key in per_th[str(th)]]
+        if len(found) != len(threads):
+            continue
+        cpu = [per_th[str(th)][key + "_cpu"]["median"] for th in threads]
+        compiled = (f"; the first call (compiling) took {opt['compile']['seconds']:.0f} s"
+                    if key == "compile_speedup" else "")
+        ranges = "; ".join(f"{_threads(th)}: {_noisy(x)}range {x['min']:.3f}-{x['max']:.3f}"
+                           for th, x in zip(threads, found))
+        rows.append(row(f"{what}, batch 1, {both}", found[0]["median"], "x",
+                        display=several(lambda x: f"{x['median']:.2f}x", found),
+                        note=f"medians of {found[0]['repeats']} alternating repeats of {settings['option_steps']}-step "
+                             f"chains; {ranges}; CPU time " + several(lambda x: f"{x:.3f}x", cpu)
+                             + f"{compiled}{extra}{under}"))
     if "error" in opt["compile"]:
         rows.append(row("torch.compile denoiser (opt-in)", None, note=f"failed: {opt['compile']['error']}"))
-    for th, c in ceilings.items():
-        rows += [
-            row(f"DDPM-500 seconds per clip (ours), batch 1, {_threads(th)}", c["seconds_per_clip"], "s",
-                note=f"guidance {cfg.guidance}{under}"),
-            row(f"ceiling: FLOPs of 500 guided steps / matmul rate, {_threads(th)}", c["ceiling_seconds_per_clip"], "s",
-                note=f"{flops_step['total'] / 1e6:.0f} MFLOP per step, {c['matmul']['gflops']:.3g} GFLOP/s"),
-            row(f"time per clip / ceiling, {_threads(th)}", c["time_per_clip_over_ceiling"], "x"),
-        ]
-    return {
-        "settings": {"preset": "ted_gesture", "n_parameters": model.n_parameters(), "threads": list(threads),
-                     "batches": list(BATCHES), "guidance": cfg.guidance, "noise": "smooth (default), t0 = 25",
-                     "steps_timed": steps, "repeats": repeats, "option_steps": OPTION_STEPS, "contention": busy,
-                     "timing": "ours and the authors' loop in turns within every repeat (the order rotating); "
-                               "speed-up = authors / ours per repeat, median and spread over repeats; wall "
-                               "and process CPU seconds",
-                     "not_measured": "CUDA graphs (no GPU on this machine)"},
-        "measurements": {"equivalence": eq, "side_by_side": side, "options": opt, "profile_forward": prof,
-                         "flops_per_guided_step": flops_step, "ceiling": ceilings},
-        "rows": rows,
-    }
+    c = [ceil[str(th)] for th in threads]
+    rows += [
+        row(f"DDPM-500 seconds per clip (ours), batch 1, {both}", c[0]["seconds_per_clip"], "s",
+            display=several(lambda x: f"{x['seconds_per_clip']:.3g}", c) + " s", note=f"guidance {guidance}{under}"),
+        row(f"ceiling: FLOPs of 500 guided steps / matmul rate, {both}", c[0]["ceiling_seconds_per_clip"], "s",
+            display=several(lambda x: f"{x['ceiling_seconds_per_clip']:.3g}", c) + " s",
+            note=f"{m['flops_per_guided_step']['total'] / 1e6:.0f} MFLOP per step, "
+                 + several(lambda x: f"{x['matmul']['gflops']:.3g}", c) + " GFLOP/s"),
+        row(f"time per clip / ceiling, {both}", c[0]["time_per_clip_over_ceiling"], "x",
+            display=several(lambda x: f"{x['time_per_clip_over_ceiling']:.2f}x", c)),
+    ]
+    return rows
