@@ -15,8 +15,10 @@ Where the time goes at batch 1, in the same turns: the bare denoiser forwards on
 at batch 2 and the context (the audio encoder, once); the rest of a step (noise, guidance mix,
 update, Python) is ``(sample - context - forwards) / T``. The options, on a 50-step chain in turns
 with plain ``no_grad`` sampling: ``torch.inference_mode`` and ``torch.compile`` of the denoiser
-(with its compile time). The FLOP ceiling: the FLOPs of one guided step (one denoiser forward at
-batch 2, counted with FlopCounterMode) over the machine's 1024 x 1024 float32 matmul rate, x 500.
+(with its compile time); CUDA graphs need a GPU and are not measured here. The FLOP ceiling: the
+FLOPs of one guided step (one denoiser forward at batch 2, counted with FlopCounterMode) over the
+machine's 1024 x 1024 float32 matmul rate at each thread count, x 500. A row whose repeats
+differ by more than 25% says it is too noisy to read.
 
 Weights are random (speed only). A chain shorter than 500 steps (``--quick``: 50; batch 32 in a
 full run: :data:`STEPS`) is timed with the same weights under a schedule of that many steps (the
