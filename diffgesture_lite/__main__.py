@@ -73,6 +73,9 @@ def cmd_train(args) -> dict:
         _user_input("--resume", state.check_config, cfg)
     recipe = args.recipe or ("course" if args.preset == "tiny" else "paper")
     steps = args.steps or (state.steps if state is not None else 6000)
+    settings = dict(RECIPES[recipe])
+    if args.ema_decay is not None:
+        settings["ema_decay"] = args.ema_decay
     rank, world, device = _user_input("--device", init_distributed, args.device)   # torchrun: join its group
     torch.manual_seed(args.seed)
     tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed, n_talks=args.talks, voice=args.voice)
@@ -81,7 +84,7 @@ def cmd_train(args) -> dict:
     try:
         hist = train(model, tr, va, steps=steps, max_seconds=args.minutes * 60 if args.minutes else None,
                      batch_size=args.batch_size, seed=args.seed, val_every=args.val_every, progress=not args.quiet,
-                     accumulate=args.accumulate, stop_at=args.stop_at, resume=state, amp=args.amp, **RECIPES[recipe])
+                     accumulate=args.accumulate, stop_at=args.stop_at, resume=state, amp=args.amp, **settings)
     except TrainSetupError as e:   # raised before the first step
         raise UsageError(str(e)) from None
     if world > 1:
@@ -91,7 +94,7 @@ def cmd_train(args) -> dict:
     info = {"command": " ".join(["python -m diffgesture_lite", *sys.argv[1:]]), "steps": hist["step"][-1],
             "seconds": round(hist["seconds"], 1), "final_val_loss": hist["val_loss"][-1], "seed": args.seed,
             "data_seed": args.data_seed, "batch_size": args.batch_size, "recipe": recipe,
-            "train_settings": RECIPES[recipe], "train_talks": len(tr.talks), "train_voice": args.voice, "torch": torch.__version__,
+            "train_settings": settings, "train_talks": len(tr.talks), "train_voice": args.voice, "torch": torch.__version__,
             "threads": torch.get_num_threads(), "steps_planned": steps, "processes": world,
             "accumulate": args.accumulate, "device": device.type, "amp": args.amp, "resumed_from": args.resume}
     save_model(model, out, mean_dir=tr.mean_dir, info=info, overwrite=args.overwrite)
@@ -340,6 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--recipe", default=None, choices=sorted(RECIPES),
                    help="training recipe (default: course for the tiny preset, paper otherwise)")
     t.add_argument("--talks", type=_positive(int), default=None, help="training talks (default: the split's 48)")
+    t.add_argument("--ema-decay", type=float, default=None,
+                   help="average the weights for sampling with this decay (default: the recipe's, 0 = off)")
     t.add_argument("--voice", default="plain", choices=VOICES,
                    help="training talks' voice: plain (the test split's) or varied (a voice drawn per talk)")
     t.add_argument("--out", required=True, help="checkpoint folder to write")

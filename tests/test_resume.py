@@ -130,7 +130,9 @@ def test_resume_on_the_command_line(tmp_path, capsys, monkeypatch):
            (["--resume", str(a), "--out", str(tmp_path / "d"), "--preset", "tiny_paper"], "another model config"),
            (["--resume", str(a), "--out", str(tmp_path / "d"), "--batch-size", "6"], "batch_size 8 there, 6 here"),
            (["--resume", str(a), "--out", str(tmp_path / "d"), "--accumulate", "3"], "3 does not divide 8"),
-           (["--resume", str(tmp_path / "nothing"), "--out", str(tmp_path / "d")], "no checkpoint folder")]
+           (["--resume", str(tmp_path / "nothing"), "--out", str(tmp_path / "d")], "no checkpoint folder"),
+           (["--resume", str(a), "--out", str(tmp_path / "d"), "--ema-decay", "0.9"], "ema_decay"),
+           (["--out", str(tmp_path / "d"), "--ema-decay", "1.5"], "ema_decay must be in [0, 1)")]
     for extra, match in bad:
         assert main([*CLI, *extra]) == 2, extra
         err = capsys.readouterr().err.strip().splitlines()
@@ -140,3 +142,14 @@ def test_resume_on_the_command_line(tmp_path, capsys, monkeypatch):
     f.write_bytes(f.read_bytes()[:-100])                                   # a truncated optimizer state
     assert main([*CLI, "--resume", str(a), "--out", str(tmp_path / "d")]) == 2
     assert "truncated or modified" in capsys.readouterr().err and not (tmp_path / "d").exists()
+
+
+def test_ema_decay_on_the_command_line(tmp_path):
+    """--ema-decay replaces the recipe's (0 for the course): recorded, and the state holds the EMA."""
+    assert main([*CLI, "--ema-decay", "0.9", "--out", str(tmp_path / "e")]) == 0
+    info = json.loads((tmp_path / "e" / "model.json").read_text())["info"]
+    assert info["train_settings"]["ema_decay"] == 0.9 and info["recipe"] == "course"
+    assert load_training_state(tmp_path / "e").ema is not None
+    assert main([*CLI, "--out", str(tmp_path / "f")]) == 0
+    assert json.loads((tmp_path / "f" / "model.json").read_text())["info"]["train_settings"]["ema_decay"] == 0.0
+    assert load_training_state(tmp_path / "f").ema is None
