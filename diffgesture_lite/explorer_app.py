@@ -28,7 +28,6 @@ message instead of a dropped connection.
 
 from __future__ import annotations
 
-import html
 import os
 
 from .explorer import Explorer, animation_html, render_clip
@@ -54,36 +53,14 @@ class AppExplorer(Explorer):
         self.max_upload_bytes = int(max_upload_bytes)
 
     def load_upload(self, data, name: str | None = None):
-        """Refuse an upload over ``max_upload_bytes`` before decoding it; else as the explorer.
-        A refusal is also shown on the status line (the explorer shows it under its output)."""
-        try:
-            raw, fname = upload_entry(data)
-            if len(raw) > self.max_upload_bytes:
-                raise ValueError(f"upload {fname!r} is {len(raw) / 2 ** 20:.1f} MB; the explorer takes audio "
-                                 f"files up to {self.max_upload_bytes / 2 ** 20:.3g} MB (WAV, FLAC or OGG; "
-                                 f"only the first {UPLOAD_MAX_SECONDS:.0f} s are used)")
-            audio = super().load_upload(data, name)
-        except ValueError as e:
-            self._say(f"<b style='color:#b00020'>{html.escape(str(e))}</b>")
-            raise
-        self._say("")
-        return audio
-
-    def callback(self, **settings):
-        """The explorer's callback; a setting it refuses is also shown on the status line."""
-        try:
-            out = super().callback(**settings)
-        except Exception as e:
-            self._say(f"<b style='color:#b00020'>{type(e).__name__}: {html.escape(str(e))}</b>")
-            raise
-        if not self._hold:
-            self._say("")
-        return out
-
-    def _say(self, text: str) -> None:
-        status = getattr(self, "status", None)
-        if status is not None:
-            status.value = text
+        """Refuse an upload over ``max_upload_bytes`` before decoding it; else as the explorer
+        (whose status line says what was refused)."""
+        raw, fname = upload_entry(data)
+        if len(raw) > self.max_upload_bytes:
+            raise ValueError(f"upload {fname!r} is {len(raw) / 2 ** 20:.1f} MB; the explorer takes audio "
+                             f"files up to {self.max_upload_bytes / 2 ** 20:.3g} MB (WAV, FLAC or OGG; "
+                             f"only the first {UPLOAD_MAX_SECONDS:.0f} s are used)")
+        return super().load_upload(data, name)
 
     def build(self):
         """The explorer's widget, its first answer held until the page is connected (see the
@@ -93,11 +70,6 @@ class AppExplorer(Explorer):
 
         with self._held():
             inner = super().build()          # interactive's first call returns at once: no outputs
-        # a status line under the controls: a refused upload or setting is said where one looks
-        self.status = W.HTML("")
-        children = list(self.interactive.children)                 # (upload, controls, ..., output)
-        children.insert(children.index(self.interactive.out), self.status)
-        self.interactive.children = tuple(children)
         self.compute()                       # warm up (librosa's numba code, caches): ~5 s once
         self._page_answered = False
         with self.interactive.out:

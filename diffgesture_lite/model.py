@@ -161,7 +161,7 @@ class DiffGesture(nn.Module):
         batch: ``poses`` (B, N, C) mean-subtracted directions, and ``audio`` (B, 36267),
         ``words`` (B, N), ``speaker`` (B,) as the config needs. The paper's loss is the epsilon
         MSE ``|eps - eps_hat|^2``; with ``prediction="x0"`` it is ``|x0 - x0_hat|^2`` instead
-        (the epsilon loss weighted by the signal-to-noise ratio), with ``"v"`` it is
+        (the epsilon loss weighted by 1 / SNR = (1 - alphabar_t) / alphabar_t), with ``"v"`` it is
         ``|v - v_hat|^2`` (the epsilon loss weighted by 1 / alphabar_t). ``velocity_loss`` and
         ``acceleration_loss`` add the same error on the first and second frame differences of
         x0_hat; under epsilon prediction those terms are weighted by alphabar_t, so that the
