@@ -144,17 +144,26 @@ def test_app_answers_once_the_page_is_connected(app_explorer):
 
 
 def test_app_refuses_oversized_and_non_audio_uploads_on_its_status_line(app_explorer):
+    import ipywidgets as W
+
     ex = app_explorer
+    lines = [w for w in ex.interactive.children if isinstance(w, W.HTML)]
+    assert lines == [ex.status]                       # one status line: the explorer's
     with pytest.raises(ValueError, match=r"upload 'big.wav' is 0.3 MB; the explorer takes audio files up to 0.191 MB"):
         ex.load_upload({"name": "big.wav", "content": b"\0" * 300_000})
-    assert "big.wav" in ex.status.value and "#b00020" in ex.status.value
-    with pytest.raises(ValueError, match="is not audio that can be decoded"):
-        ex.load_upload({"name": "notes.txt", "content": b"not audio at all\n" * 20})
-    assert "notes.txt" in ex.status.value
+    ex._on_upload({"new": {"name": "big.wav", "content": b"\0" * 300_000}})      # what the upload button does
+    assert "big.wav" in ex.status.value and "0.191 MB" in ex.status.value and "#b00020" in ex.status.value
+    with pytest.raises(ValueError, match="big.wav"):
+        ex.check()
+    ex._on_upload({"new": {"name": "notes.txt", "content": b"not audio at all\n" * 20}})
+    assert "notes.txt" in ex.status.value and "is not audio that can be decoded" in ex.status.value
+    with pytest.raises(ValueError, match="notes.txt"):
+        ex.check()                                    # the refusal is recorded for check(), then forgotten
     audio = ex.load_upload({"name": "talk.wav", "content": _wav(2.0)})
-    assert ex.status.value == "" and abs(len(audio) - 2 * SR) <= 2 and ex.upload_name == "talk.wav"
+    assert abs(len(audio) - 2 * SR) <= 2 and ex.upload_name == "talk.wav"
     r = ex.set_controls(source="upload")
     assert "talk.wav" in r["label"] and r["truth"] is None
+    assert "#b00020" not in ex.status.value and "sampled in" in ex.status.value   # the answer replaces the refusal
 
 
 @pytest.mark.site
