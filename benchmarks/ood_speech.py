@@ -10,6 +10,12 @@ BC against the clip's own librosa onsets; a model that follows the audio has
 
     BC(own audio) - BC(other clip's audio) > 0          (target >= 0.05)
 
+How much BC can show on this material is measured too: the oracle row is the synthetic talks'
+performer (:func:`diffgesture_lite.data.performed_at`) gesturing at each clip's own librosa
+onsets, the strongest ones stressed, against the same performer at the other clip's onsets. It
+follows the clip's onsets perfectly, so its margin is about the most a model of these talks can
+show with BC on speech this dense in onsets.
+
 Material: ``python -m benchmarks.ood_speech --make`` writes the WAVs to
 ``benchmarks/ood_speech/`` (needs espeak-ng and sox; the files are committed, so the check
 itself needs neither). ``python -m benchmarks.ood_speech [--model DIR]`` writes
@@ -114,6 +120,35 @@ def make_material(out: Path = MATERIAL, seed: int = 0) -> list[Path]:
     return paths
 
 
+def onsets_and_strength(audio: np.ndarray, sr: int = 16000) -> tuple[np.ndarray, np.ndarray]:
+    """librosa's onsets (s, as ``metrics.audio_beats`` finds them) and their onset strength."""
+    import librosa
+
+    env = librosa.onset.onset_strength(y=audio, sr=sr)
+    frames = librosa.onset.onset_detect(onset_envelope=env, sr=sr)
+    return librosa.frames_to_time(frames, sr=sr), env[frames]
+
+
+def oracle(audios: list, sk, mc) -> list[dict]:
+    """BC of the synthetic world's performer (``data.performed_at``) gesturing at each clip's own
+    onsets, its strongest ones stressed, against the same performer at the other clip's onsets:
+    how far BC can tell a perfect follower of the onsets from the other clip's on this material."""
+    from diffgesture_lite.data import performed_at
+    from diffgesture_lite.metrics import beat_consistency
+
+    out = []
+    for i, a in enumerate(audios):
+        other = np.resize(audios[(i + 1) % len(audios)], len(a))
+        seconds = len(a) / 16000
+        onsets = onsets_and_strength(a)[0]
+        r = {}
+        for key, src in (("own", a), ("other", other)):
+            dirs = performed_at(*onsets_and_strength(src), seconds=seconds, skeleton=sk)
+            r[key] = beat_consistency(dirs[None], mc, onsets=[onsets], skeleton=sk)
+        out.append(r | {"margin": r["own"] - r["other"]})
+    return out
+
+
 def run(model_dir=None, seeds=(0, 1, 2), material: Path = MATERIAL) -> dict:
     from diffgesture_lite.checkpoint import load_model
     from diffgesture_lite.longseq import generate_long, load_audio
@@ -145,12 +180,18 @@ def run(model_dir=None, seeds=(0, 1, 2), material: Path = MATERIAL) -> dict:
         rows[f.stem] = r
         print(f"{f.stem}: BC own {np.mean(r['own']):.3f} other {np.mean(r['other']):.3f} margin {r['margin']:+.3f}",
               flush=True)
+    for r, o in zip(rows.values(), oracle(audios, sk, mc)):
+        r["oracle"] = o
+    om = np.array([r["oracle"]["margin"] for r in rows.values()])
     margins = np.array([r["margin"] for r in rows.values()])
     own = np.array([np.mean(r["own"]) for r in rows.values()])
     other = np.array([np.mean(r["other"]) for r in rows.values()])
     return {"clips": rows, "seeds": list(seeds), "bc_own": float(own.mean()), "bc_other": float(other.mean()),
             "margin": float(margins.mean()), "margin_se": float(margins.std(ddof=1) / np.sqrt(len(margins))),
             "clips_with_positive_margin": int((margins > 0).sum()), "n_clips": len(margins),
+            "oracle_bc_own": float(np.mean([r["oracle"]["own"] for r in rows.values()])),
+            "oracle_bc_other": float(np.mean([r["oracle"]["other"] for r in rows.values()])),
+            "oracle_margin": float(om.mean()), "oracle_margin_se": float(om.std(ddof=1) / np.sqrt(len(om))),
             "model": str(model_dir or "shipped"), "sampler": "ddpm-500, smooth t0=25, guidance 1.15",
             "seconds": round(time.perf_counter() - t_start, 1), "torch": torch.__version__}
 
@@ -168,6 +209,8 @@ def main(argv=None) -> dict:
     res = run(args.model)
     print(f"BC own {res['bc_own']:.3f}, other clip's audio {res['bc_other']:.3f}: margin {res['margin']:+.3f} "
           f"(se {res['margin_se']:.3f}; {res['clips_with_positive_margin']}/{res['n_clips']} clips positive)")
+    print(f"oracle (the talks' performer at the clip's onsets): BC own {res['oracle_bc_own']:.3f}, other "
+          f"{res['oracle_bc_other']:.3f}: margin {res['oracle_margin']:+.3f} (se {res['oracle_margin_se']:.3f})")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=2))
     return res

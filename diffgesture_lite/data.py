@@ -36,7 +36,7 @@ from .skeleton import Skeleton, get_skeleton, normalize_dirs
 __all__ = [
     "FPS", "SR", "N_POSES", "N_PRE_POSES", "AUDIO_LEN", "STRIDE", "VOCAB", "ICONIC_TOKENS",
     "N_SPEAKERS", "MAX_STRESSED_ONSETS", "VOICES", "Talk", "SyntheticCoSpeech", "train_mean_dir",
-    "window_stressed_onsets", "clear_caches", "performed_by",
+    "window_stressed_onsets", "clear_caches", "performed_by", "performed_at",
 ]
 
 STRIDE = 10              # training windows are cut every 10 frames
@@ -384,6 +384,36 @@ def performed_by(script_talk: int, speaker_talk: int, split: str = "train", skel
     _, _, style, _, phase = _talk_draws(speaker_talk, split, seconds, seed)
     script = _talk_draws(script_talk, split, seconds, seed)[3]
     return _render_motion(script, style, seconds, sk, phase=phase)
+
+
+def performed_at(onsets, strength, seconds: float, speaker_talk: int = 0, split: str = "test",
+                 skeleton: str | Skeleton = "ted_gesture", min_gap: float = 0.3, seed: int = 0) -> np.ndarray:
+    """The synthetic world's performer gesturing at given onsets: (round(seconds * 15), pose_dim) dirs.
+
+    A control for speech that has no script (``benchmarks.ood_speech``): every onset (s) is taken
+    as a syllable, and the strongest ones (``strength``, one per onset) as stressed, greedily from
+    the strongest down with no two within ``min_gap`` s (the talks' strokes keep ~0.3 s apart) and
+    only those above the median strength; loudness is the strength scaled to the talks' range
+    0.12-1. Talk ``speaker_talk``'s speaker of ``split`` performs it, so every beat stroke's apex
+    falls on a chosen onset, as the training talks' do.
+    """
+    onsets, strength = np.asarray(onsets, dtype=np.float64), np.asarray(strength, dtype=np.float64)
+    if onsets.ndim != 1 or onsets.shape != strength.shape:
+        raise ValueError(f"onsets and strength must be 1-D of one length, got {onsets.shape} and {strength.shape}")
+    order = np.argsort(onsets)
+    onsets, strength = onsets[order], strength[order]
+    stressed = np.zeros(len(onsets), dtype=bool)
+    above = strength > np.median(strength) if len(strength) else stressed
+    for i in np.argsort(-strength, kind="stable"):
+        if above[i] and not np.any(stressed & (np.abs(onsets - onsets[i]) < min_gap)):
+            stressed[i] = True
+    span = max(float(strength.max() - strength.min()), 1e-12) if len(strength) else 1.0
+    loud = 0.12 + 0.88 * (strength - (strength.min() if len(strength) else 0.0)) / span
+    gaps = np.diff(np.append(onsets, seconds))
+    script = dict(start=onsets, dur=np.clip(gaps - 0.02, 0.05, 0.28), stressed=stressed, loud=loud,
+                  token=np.full(len(onsets), len(ICONIC_TOKENS) + 1), burst=np.zeros(len(onsets), dtype=bool))
+    _, _, style, _, phase = _talk_draws(speaker_talk, split, 16.0, seed)
+    return _render_motion(script, style, seconds, get_skeleton(skeleton), phase=phase)
 
 
 @functools.lru_cache(maxsize=8)

@@ -1,10 +1,11 @@
-"""performed_by / swapped_script_poses: the oracle of the "other window's audio" control."""
+"""performed_by / swapped_script_poses: the oracle of the "other window's audio" control;
+performed_at: the same performer at given onsets (the oracle of benchmarks.ood_speech)."""
 
 import numpy as np
 import pytest
 import torch
 
-from diffgesture_lite.data import SyntheticCoSpeech, make_talk, performed_by
+from diffgesture_lite.data import SyntheticCoSpeech, make_talk, performed_at, performed_by
 from diffgesture_lite.metrics import beat_consistency, mean_angle_change
 
 
@@ -37,3 +38,25 @@ def test_swapped_script_poses_keeps_the_seed_poses():
     torch.testing.assert_close(ds.swapped_script_poses(0), ds.poses)
     with pytest.raises(ValueError, match="multiple of the windows per talk"):
         ds.swapped_script_poses(per_talk + 1)
+
+
+def test_performed_at_strokes_on_the_strong_onsets_only():
+    talk = make_talk(0, "val", seconds=8.0)
+    mc = mean_angle_change(talk.dirs[None], "ted_gesture")
+    rng = np.random.default_rng(0)
+    # strong onsets a second apart, a weak one 0.25 s after each (mid-stroke; halfway between two
+    # strokes the arm turns back, which is a motion beat too)
+    strong_at = np.arange(0.5, 7.6, 1.0)
+    onsets = np.concatenate([strong_at, strong_at + 0.25])
+    strength = np.concatenate([np.ones(8), np.full(8, 0.2)]) + rng.uniform(0, 0.05, 16)
+    dirs = performed_at(onsets, strength, seconds=8.0, speaker_talk=0, split="val")
+    assert dirs.shape == (120, 27) and np.isfinite(dirs).all()
+    strong, weak = onsets[strength > 0.5], onsets[strength < 0.5]
+    bc_strong = beat_consistency(dirs[None], mc, onsets=[strong])
+    bc_weak = beat_consistency(dirs[None], mc, onsets=[weak])
+    assert bc_strong > bc_weak + 0.3, (bc_strong, bc_weak)        # the strokes land on the strong ones
+    # the order of the onsets does not matter, and a mismatch is refused
+    p = rng.permutation(16)
+    np.testing.assert_array_equal(performed_at(onsets[p], strength[p], seconds=8.0, split="val"), dirs)
+    with pytest.raises(ValueError, match="one length"):
+        performed_at(onsets, strength[:-1], seconds=8.0)
