@@ -42,7 +42,8 @@ def rows() -> list[tuple[str, str, float | None, bool | None, str]]:
         add("jerk / ground truth's", "<=", 2, me["jerk"] / gt["jerk"], f"{me['jerk']:.1f} vs {gt['jerk']:.1f}")
         add("FGD", "<=", 7, me["FGD"])
         add("FGD own audio / FGD other window's audio", "<=", 0.6, me["FGD"] / other["FGD"],
-            f"{me['FGD']:.3f} / {other['FGD']:.3f}")
+            f"{me['FGD']:.3f} / {other['FGD']:.3f}" + "".join(
+                f"; oracle with the other audio {v['FGD']:.2f}" for k, v in r.items() if k.startswith("oracle")))
         add("BC own audio - BC other window's audio", ">=", 0.05, me["BC"] - other["BC"],
             f"{me['BC']:.3f} - {other['BC']:.3f}", fmt="{:.3f}")
         add("Diversity / ground truth's", ">=", 0.8, me["Diversity"] / gt["Diversity"])
@@ -50,7 +51,9 @@ def rows() -> list[tuple[str, str, float | None, bool | None, str]]:
     if ood:
         add("speech it never heard (espeak-ng + sox): BC own - BC other clip's audio", ">=", 0.05, ood["margin"],
             f"{ood['bc_own']:.3f} - {ood['bc_other']:.3f}, se {ood['margin_se']:.3f}, "
-            f"{ood['clips_with_positive_margin']}/{ood['n_clips']} clips positive", fmt="{:.3f}")
+            f"{ood['clips_with_positive_margin']}/{ood['n_clips']} clips positive"
+            + (f"; oracle (the talks' performer at the clip's onsets) {ood['oracle_margin']:+.3f}, "
+               f"se {ood['oracle_margin_se']:.3f}" if "oracle_margin" in ood else ""), fmt="{:.3f}")
     st = _load(HERE / "results" / "stabilizer_effect.json")
     if st:
         m = st["measurements"]["metrics"]
