@@ -7,8 +7,9 @@ Three timings, each a forward + backward at batch 32 in train mode:
 * the whole training step as :func:`diffgesture_lite.train.train` takes it: ``model.loss``,
   backward, gradient clipping and an Adam step;
 * the same step as the course's recipe runs it (``RECIPES["course"]``: audio augmentation and 4
-  noise levels per clip), which projects the wall time of training the shipped model
-  (its ``model.json`` records the steps) against the 45-minute budget on 2 cores.
+  noise levels per clip) and with the shipped run's EMA update if it had one, which projects the
+  wall time of training the shipped model (its ``model.json`` records the steps and the EMA
+  decay) against the 45-minute budget on 2 cores.
 
 FLOPs of one forward + backward come from ``torch.utils.flop_counter.FlopCounterMode``
 (matmuls, convolutions, attention); divided by the median step time they give the achieved
@@ -23,7 +24,7 @@ import torch.nn.functional as F
 from diffgesture_lite import DiffGesture, SyntheticCoSpeech, preset
 from diffgesture_lite.augment import AudioAugment
 from diffgesture_lite.checkpoint import load_model
-from diffgesture_lite.train import RECIPES, make_optimizer
+from diffgesture_lite.train import _EMA, RECIPES, make_optimizer
 
 from .flops import count_flops, matmul_gflops
 from .report import row
@@ -69,6 +70,9 @@ def run(opts: Options) -> dict:
         opt.step()
 
     aug, k = AudioAugment(), RECIPES["course"]["t_per_clip"]
+    shipped = load_model().meta["info"]
+    ema_decay = float(shipped.get("train_settings", {}).get("ema_decay", 0.0))
+    ema = _EMA(model, ema_decay) if ema_decay > 0 else None    # the shipped run's EMA, if it had one
 
     def course_step():                                     # the course's recipe: augmentation, k t per clip
         b = dict(batch, audio=aug(batch["audio"], generator=g))
@@ -77,6 +81,8 @@ def run(opts: Options) -> dict:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
+        if ema is not None:
+            ema.update(model)
 
     flops = {"encoder": count_flops(encoder_step), "denoiser": count_flops(denoiser_step),
              "train_step": count_flops(loss_fwd_bwd)}
@@ -86,11 +92,12 @@ def run(opts: Options) -> dict:
     ceiling = matmul_gflops(repeats=opts.pick(20, 5))
     gflops = {k: flops[k]["total"] / s[k]["median"] / 1e9 for k in flops}
     step = s["train_step"]["median"]
-    shipped_steps = int(load_model().meta["info"].get("steps", 0))
+    shipped_steps = int(shipped.get("steps", 0))
     projected = shipped_steps * s["course_step"]["median"] / 60
     rows = [
         row("training step, batch 32 (loss + backward + clip + Adam)", 1 / step, "steps/s"),
-        row("course-recipe step, batch 32 (augmentation, 4 t per clip)", 1 / s["course_step"]["median"], "steps/s",
+        row("course-recipe step, batch 32 (augmentation, 4 t per clip" + (f", EMA {ema_decay:g}" if ema else "") + ")",
+            1 / s["course_step"]["median"], "steps/s",
             note=f"{s['course_step']['median'] / step:.2f}x a plain step"),
         row(f"projected: training the shipped model ({shipped_steps:,d} course steps)", projected, "min",
             target=("<=", 45.0), note="steps x median step time, no validation"),
