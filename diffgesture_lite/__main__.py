@@ -171,7 +171,7 @@ def cmd_generate(args) -> dict:
     import numpy as np
 
     from .clip import FPS
-    from .longseq import load_audio
+    from .longseq import generate_windows, load_audio
     from .metrics import audio_beats
     from .skeleton import dirs_to_joints
 
@@ -182,7 +182,9 @@ def cmd_generate(args) -> dict:
         raise UsageError(f"{out} exists; pass --overwrite to replace it")
     audio = _user_input("--audio", load_audio, args.audio)
     model = _load(args.model)
-    dirs, seconds = _generate(model, audio, _sampling(args, model), args.windows)
+    sampling = _sampling(args, model)
+    windows = args.windows or generate_windows(sampling.sampler)
+    dirs, seconds = _generate(model, audio, sampling, windows)
     sk = model.cfg.skeleton
     if out.suffix.lower() == ".npz":
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -306,7 +308,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     from .config import BACKBONES, PRESETS
     from .data import VOICES
-    from .longseq import GENERATE_WINDOWS, WINDOW_MODES
+    from .longseq import WINDOW_MODES
     from .resources import asset_path, results_path
     from .skeleton import SKELETONS
     from .train import AMP_MODES, RECIPES
@@ -325,9 +327,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--audio", required=True, help="any audio file librosa reads")
     g.add_argument("--out", required=True, help="OUT.gif or OUT.npz")
     g.add_argument("--overwrite", action="store_true")
-    g.add_argument("--windows", default=GENERATE_WINDOWS, choices=WINDOW_MODES,
+    g.add_argument("--windows", default=None, choices=WINDOW_MODES,
                    help="sequential: one 34-frame window after another (the paper's); parallel: all windows in "
-                        f"one batch, tied at every step (default {GENERATE_WINDOWS}; see longseq)")
+                        "one batch, tied at every step (default: parallel with DDPM, sequential with DDIM, where "
+                        "parallel seams are worse; see longseq)")
     _add_sampling(g)
     g.set_defaults(func=cmd_generate)
 

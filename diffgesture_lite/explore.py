@@ -65,15 +65,17 @@ def generate_clip(model, audio, seed_poses=None, sampling: SamplingConfig | None
 
     ``audio`` (S,) at 16 kHz: at most 36,267 samples give one 34-frame clip (zero-padded),
     longer audio goes through :func:`~diffgesture_lite.longseq.generate_long` (T = S / 16000 * 15
-    frames), its windows denoised together (``GENERATE_WINDOWS``, the command line's default: about
-    2x faster on a CPU than one window after another, with seams no worse). ``seed_poses`` (4, C) in model space seed the clip (default: the mean pose).
+    frames), its windows in the command line's mode for the sampler
+    (:func:`~diffgesture_lite.longseq.generate_windows`: denoised together with DDPM, about 2.8x
+    faster on a CPU than one window after another with seams no worse; one after another with DDIM,
+    whose seams the parallel mode makes worse). ``seed_poses`` (4, C) in model space seed the clip (default: the mean pose).
     ``sampling`` (a :class:`SamplingConfig`) and its fields as keywords choose the sampler, as for
     :meth:`DiffGesture.sample`; the same ``seed`` gives the same clip. ``poses`` (T, C) are
     model-space (mean-subtracted) outputs, ``dirs`` (T, C) unit direction vectors, ``seconds`` the
     wall time of sampling. ``words`` (T,) and ``speaker`` are needed only by models with text /
     speaker context.
     """
-    from .longseq import GENERATE_WINDOWS, generate_long
+    from .longseq import generate_long, generate_windows
 
     s = model.resolve_sampling(sampling, **overrides)
     a = audio.detach().cpu().numpy() if isinstance(audio, torch.Tensor) else np.asarray(audio)
@@ -95,7 +97,7 @@ def generate_clip(model, audio, seed_poses=None, sampling: SamplingConfig | None
     else:
         poses = generate_long(model, a, seed_pose=seed_block, words=words,
                               speaker=None if speaker is None else int(speaker), generator=g,
-                              sampling=s, windows=GENERATE_WINDOWS)                    # (T, C)
+                              sampling=s, windows=generate_windows(s.sampler))         # (T, C)
     seconds = time.perf_counter() - t
     dirs = normalize_dirs(poses + model_mean_dir(model), cfg.skeleton)           # (T, C) unit
     return {"poses": poses.numpy(), "dirs": dirs.numpy(), "seconds": seconds}

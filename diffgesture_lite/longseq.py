@@ -19,13 +19,15 @@ the seed poses of the later one. Two ways to fill them (``windows=``, names in
 In both, the 4 overlapping frames of the result are cross-faded linearly from the earlier window
 into the later one. :func:`seam_jerk` measures how well the seams join (jerk in the frames around
 each seam against jerk elsewhere). ``benchmarks/longseq_parallel.py`` compares the two modes on a
-60 s talk (``results/longseq_parallel.json``; one thread on a loaded 2-core CPU): with the
-shipped tiny model the parallel mode is 2.0x faster at DDPM-500 and 2.2x at DDIM-50, and its seam
-ratio is no worse (1.53 against 1.64 at DDPM-500, 1.57 against 1.64 at DDIM-50; the ground truth,
-which has no windows, gives 1.04); the paper-scale network is 1.6x faster at DDIM-50 (its
-forward is bound by arithmetic on a CPU, so batching saves only the per-call overhead). So the
-command line's ``generate`` uses ``"parallel"`` (:data:`GENERATE_WINDOWS`); the function's
-default stays the paper's ``"sequential"``.
+60 s talk (``results/longseq_parallel.json``; 8 alternated repeats, 2 threads on a quiet 2-core
+CPU): with the shipped tiny model the parallel mode is 2.8x faster at DDPM-500 and 3.0x at
+DDIM-50. At DDPM-500 its seam ratio is no worse (median 1.32 against 1.31 sequential, repeats
+1.18-1.57 against 1.11-1.41; the ground truth, which has no windows, gives 1.04); at DDIM-50 it is
+(1.42 against 1.33, every repeat of the parallel mode at 1.33 or above). The paper-scale network
+is 1.5x faster at DDIM-50 (its forward is bound by arithmetic on a CPU, so batching saves only
+the per-call overhead). So the command line's ``generate`` and the explorer use ``"parallel"``
+with DDPM and ``"sequential"`` with DDIM (:func:`generate_windows`); the function's default stays
+the paper's ``"sequential"``.
 
 Reading audio files (:func:`load_audio`, :func:`check_audio`) lives here too: long sequences are
 where a user's own recording enters the package, and the command line and the explorer's
@@ -45,12 +47,21 @@ from .diffusion import ddim_sample, ddpm_sample
 from .sampling import SamplingConfig
 
 __all__ = ["load_audio", "check_audio", "generate_long", "seam_jerk", "window_starts", "check_windows",
-           "LONG_STRIDE", "WINDOW_MODES", "GENERATE_WINDOWS", "PARALLEL_WINDOW_BATCH"]
+           "LONG_STRIDE", "WINDOW_MODES", "GENERATE_WINDOWS", "PARALLEL_WINDOW_BATCH", "generate_windows"]
 
 LONG_STRIDE = 30
 WINDOW_MODES = ("sequential", "parallel")
-GENERATE_WINDOWS = "parallel"  # the command line's default (benchmarks/longseq_parallel.py)
+# the command line's and the explorer's mode per sampler: the faster one where its seams are no
+# worse (benchmarks/longseq_parallel.py, the shipped model; see the module's docstring)
+GENERATE_WINDOWS = {"ddpm": "parallel", "ddim": "sequential"}
 PARALLEL_WINDOW_BATCH = 16   # windows per denoiser call in parallel mode (32 rows with guidance)
+
+
+def generate_windows(sampler: str) -> str:
+    """The window mode ``generate`` and the explorer use with ``sampler`` ("ddpm" or "ddim")."""
+    if sampler not in GENERATE_WINDOWS:
+        raise ValueError(f"sampler must be one of {sorted(GENERATE_WINDOWS)}, got {sampler!r}")
+    return GENERATE_WINDOWS[sampler]
 
 
 def check_audio(audio, what: str = "audio") -> np.ndarray:

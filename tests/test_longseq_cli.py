@@ -159,3 +159,24 @@ def test_cli_generate_writes_npz(tmp_path):
     assert z["dirs"].shape == (45, 27) and z["joints"].shape == (45, 10, 3) and int(z["fps"]) == 15
     assert np.isfinite(z["dirs"]).all()
     assert main(["generate", "--audio", str(tmp_path / "speech.wav"), "--out", str(out)]) == 2  # no overwrite
+
+
+def test_cli_window_mode_follows_the_sampler(monkeypatch, tmp_path, speech_wav):
+    """generate: parallel windows with DDPM, sequential with DDIM (where parallel seams are worse,
+    benchmarks/longseq_parallel.py), unless --windows says otherwise."""
+    import diffgesture_lite.longseq as longseq
+    from diffgesture_lite.longseq import generate_windows
+
+    assert generate_windows("ddpm") == "parallel" and generate_windows("ddim") == "sequential"
+    with pytest.raises(ValueError, match="sampler must be one of"):
+        generate_windows("euler")
+    used = []
+
+    def recording(model, audio, sampling=None, windows="sequential", **kw):
+        used.append((sampling.sampler, windows))
+        return torch.zeros(int(len(audio) / SR * 15), model.cfg.pose_dim)
+
+    monkeypatch.setattr(longseq, "generate_long", recording)
+    for n, extra in enumerate((["--sampler", "ddim"], ["--sampler", "ddpm"], ["--sampler", "ddim", "--windows", "parallel"])):
+        assert main(["generate", "--audio", str(speech_wav), "--out", str(tmp_path / f"g{n}.npz"), *extra]) == 0
+    assert used == [("ddim", "sequential"), ("ddpm", "parallel"), ("ddim", "parallel")]
