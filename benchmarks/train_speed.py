@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from diffgesture_lite import DiffGesture, SyntheticCoSpeech, preset
 from diffgesture_lite.augment import AudioAugment
 from diffgesture_lite.checkpoint import load_model
-from diffgesture_lite.train import _EMA, RECIPES, make_optimizer
+from diffgesture_lite.train import EMA, RECIPES, make_optimizer
 
 from .flops import count_flops, matmul_gflops
 from .report import row
@@ -72,7 +72,7 @@ def run(opts: Options) -> dict:
     aug, k = AudioAugment(), RECIPES["course"]["t_per_clip"]
     shipped = load_model().meta["info"]
     ema_decay = float(shipped.get("train_settings", {}).get("ema_decay", 0.0))
-    ema = _EMA(model, ema_decay) if ema_decay > 0 else None    # the shipped run's EMA, if it had one
+    ema = EMA(model, ema_decay) if ema_decay > 0 else None    # the shipped run's EMA, if it had one
 
     def course_step():                                     # the course's recipe: augmentation, k t per clip
         b = dict(batch, audio=aug(batch["audio"], generator=g))

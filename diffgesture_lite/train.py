@@ -58,7 +58,7 @@ from .data import SyntheticCoSpeech
 from .model import DiffGesture
 
 __all__ = ["train", "validation_loss", "make_optimizer", "lr_factor", "RECIPES", "TrainState", "TrainSetupError",
-           "init_distributed", "shard_seed", "AMP_MODES"]
+           "init_distributed", "shard_seed", "AMP_MODES", "EMA"]
 
 # training settings of the two recipes (the model-side half lives in config.COURSE_RECIPE)
 RECIPES: dict[str, dict] = {
@@ -107,7 +107,7 @@ def validation_loss(model: DiffGesture, ds: SyntheticCoSpeech, n: int = 256, see
     return total / len(idx)
 
 
-class _EMA:
+class EMA:
     """Exponential moving average of a model's floating-point parameters and buffers."""
 
     def __init__(self, model: torch.nn.Module, decay: float):
@@ -374,7 +374,7 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
     opt = optimizer or make_optimizer(model, lr)
     model.set_pose_statistics(train_ds.mean_dir, train_ds.poses)
     model.to(device)
-    ema = _EMA(model, ema_decay) if ema_decay > 0 else None
+    ema = EMA(model, ema_decay) if ema_decay > 0 else None
     hist = {"step": [], "loss": [], "lr": [], "val_step": [], "val_loss": [], "grad_norm": []}
     done = 0
     if resume is not None:

@@ -12,7 +12,7 @@ from diffgesture_lite.checkpoint import load_model, save_model
 from diffgesture_lite.config import COURSE_RECIPE, ModelConfig
 from diffgesture_lite.denoiser import TimeEmbedding, sinusoidal_features, time_embedding
 from diffgesture_lite.diagnostics import error_by_t
-from diffgesture_lite.train import _EMA, RECIPES, lr_factor, train
+from diffgesture_lite.train import EMA, RECIPES, lr_factor, train
 
 
 def _model(name="tiny", **kw):
@@ -141,7 +141,7 @@ def test_lr_schedule_warms_up_and_decays_to_the_ratio():
 
 def test_ema_is_the_warmed_up_moving_average():
     net = torch.nn.Linear(2, 1, bias=False)
-    ema = _EMA(net, decay=0.9)
+    ema = EMA(net, decay=0.9)
     want = net.weight.detach().clone()
     for k in range(1, 30):
         with torch.no_grad():
