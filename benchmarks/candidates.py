@@ -1,0 +1,73 @@
+"""candidates: the checkpoints considered for the shipped model, side by side.
+
+Each candidate is a checkpoint folder trained by ``python -m diffgesture_lite train`` and scored
+with the default sampler by
+
+    python -m diffgesture_lite evaluate --model DIR --out EVAL.json
+    python -m benchmarks.ood_speech --model DIR --out OOD.json
+
+This script gathers the three files of each candidate (its ``model.json``, EVAL and OOD) into
+``diffgesture_lite/results/shipped_candidates.json``, with the targets' measures computed from
+them, so that the README's comparison of candidates comes from one file:
+
+    python -m benchmarks.candidates --add NAME DIR EVAL.json OOD.json [--add ...]
+
+The checkpoints themselves stay out of the repository (only the chosen one is shipped).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from diffgesture_lite.resources import results_path
+
+RESULTS = results_path("shipped_candidates.json")
+
+
+def entry(model_dir: str | Path, eval_json: str | Path, ood_json: str | Path) -> dict:
+    """One candidate: its training record, its evaluation rows and the targets' measures."""
+    model_dir = Path(model_dir)
+    info = json.loads((model_dir / "model.json").read_text())["info"]
+    rows = json.loads(Path(eval_json).read_text())["rows"]
+    ood = json.loads(Path(ood_json).read_text())
+    me, other, gt = rows["DiffGesture (tiny)"], rows["control: other window's audio"], rows["ground truth"]
+    return {"train_command": info["command"], "train_seconds": info["seconds"], "final_val_loss": info["final_val_loss"],
+            "evaluate_command": f"python -m diffgesture_lite evaluate --model {model_dir} --out {eval_json}",
+            "ood_command": f"python -m benchmarks.ood_speech --model {model_dir} --out {ood_json}",
+            "rows": rows, "fgd_ratio_own_other": me["FGD"] / other["FGD"], "bc_margin": me["BC"] - other["BC"],
+            "jerk_ratio": me["jerk"] / gt["jerk"], "ood_margin": ood["margin"], "ood_margin_se": ood["margin_se"],
+            "ood_clips_positive": ood["clips_with_positive_margin"], "ood_clips": ood["n_clips"]}
+
+
+def table(results: dict) -> str:
+    lines = ["| candidate | FGD | FGD own / other | BC own - other | jerk / truth | unheard speech |",
+             "|---|---|---|---|---|---|"]
+    for name, c in results["candidates"].items():
+        lines.append(f"| {name} | {c['rows']['DiffGesture (tiny)']['FGD']:.3f} | {c['fgd_ratio_own_other']:.2f} | "
+                     f"{c['bc_margin']:+.3f} | {c['jerk_ratio']:.2f} | {c['ood_margin']:+.3f} (se {c['ood_margin_se']:.3f}, "
+                     f"{c['ood_clips_positive']}/{c['ood_clips']}) |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--add", nargs=4, action="append", default=[], metavar=("NAME", "DIR", "EVAL", "OOD"),
+                   help="a candidate: its name, checkpoint folder, evaluate JSON and ood_speech JSON")
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args(argv)
+    if args.add:
+        res = {"note": "the candidates for the shipped model, each evaluated with the default sampler (DDPM-500, "
+                       "smooth t0 25, guidance 1.15); made by python -m benchmarks.candidates from the commands "
+                       "recorded per entry (the checkpoints are not shipped)",
+               "candidates": {name: entry(d, e, o) for name, d, e, o in args.add}}
+        args.out.write_text(json.dumps(res, indent=1))
+    else:
+        res = json.loads(args.out.read_text())
+    print(table(res))
+    return res
+
+
+if __name__ == "__main__":
+    main()
