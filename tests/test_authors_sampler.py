@@ -3,21 +3,18 @@ ours) gives DiffGesture.sample's sample for the same weights and the same noise,
 per-frame noise has the stabilizer's statistics."""
 
 import math
-import sys
-from pathlib import Path
 
 import pytest
 import torch
 
+from benchmarks.authors_sampler import (  # benchmarks/: pythonpath in pyproject
+    authors_noise,
+    authors_sample,
+    replay,
+)
+from benchmarks.paper_scale import ratio_stats, with_steps
 from diffgesture_lite import DiffGesture, preset
 from diffgesture_lite.clip import AUDIO_LEN
-
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:   # benchmarks/ is not installed, and CI runs plain `pytest`
-    sys.path.insert(0, str(ROOT))
-
-from benchmarks.authors_sampler import authors_noise, authors_sample, replay  # noqa: E402
-from benchmarks.paper_scale import ratio_stats, with_steps  # noqa: E402
 
 T = 30   # covers the per-frame region 1 < t < 25 and steps above it
 
