@@ -120,6 +120,11 @@ def make_material(out: Path = MATERIAL, seed: int = 0) -> list[Path]:
     return paths
 
 
+def other_clip(audios: list, i: int) -> np.ndarray:
+    """The audio clip ``i`` is paired with: the next clip in the list, cut or looped to clip i's length."""
+    return np.resize(audios[(i + 1) % len(audios)], len(audios[i]))
+
+
 def onsets_and_strength(audio: np.ndarray, sr: int = 16000) -> tuple[np.ndarray, np.ndarray]:
     """librosa's onsets (s, as ``metrics.audio_beats`` finds them) and their onset strength."""
     import librosa
@@ -138,13 +143,12 @@ def oracle(audios: list, sk, mc) -> list[dict]:
 
     out = []
     for i, a in enumerate(audios):
-        other = np.resize(audios[(i + 1) % len(audios)], len(a))
         seconds = len(a) / 16000
-        onsets = onsets_and_strength(a)[0]
+        own = onsets_and_strength(a)                               # (onsets, strength) of the clip
         r = {}
-        for key, src in (("own", a), ("other", other)):
-            dirs = performed_at(*onsets_and_strength(src), seconds=seconds, skeleton=sk)
-            r[key] = beat_consistency(dirs[None], mc, onsets=[onsets], skeleton=sk)
+        for key, cues in (("own", own), ("other", onsets_and_strength(other_clip(audios, i)))):
+            dirs = performed_at(*cues, seconds=seconds, skeleton=sk)
+            r[key] = beat_consistency(dirs[None], mc, onsets=[own[0]], skeleton=sk)
         out.append(r | {"margin": r["own"] - r["other"]})
     return out
 
@@ -164,8 +168,7 @@ def run(model_dir=None, seeds=(0, 1, 2), material: Path = MATERIAL) -> dict:
     rows = {}
     t_start = time.perf_counter()
     for i, (f, a) in enumerate(zip(files, audios)):
-        other = audios[(i + 1) % len(audios)]
-        other = np.resize(other, len(a))          # cut or loop to the same length
+        other = other_clip(audios, i)
         onsets = audio_beats(a)[0]
         r = {"seconds": round(len(a) / 16000, 2), "n_onsets": len(onsets), "own": [], "other": [], "jerk_own": []}
         for s in seeds:
