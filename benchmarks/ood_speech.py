@@ -16,10 +16,21 @@ onsets, the strongest ones stressed, against the same performer at the other cli
 follows the clip's onsets perfectly, so its margin is about the most a model of these talks can
 show with BC on speech this dense in onsets.
 
-Material: ``python -m benchmarks.ood_speech --make`` writes the WAVs to
-``benchmarks/ood_speech/`` (needs espeak-ng and sox; the files are committed, so the check
-itself needs neither). ``python -m benchmarks.ood_speech [--model DIR]`` writes
-``diffgesture_lite/results/ood_speech.json``.
+Two sets of material (:data:`MATERIALS`), the same twelve texts in the same twelve voices:
+
+* ``dense``: espeak's own pace. librosa finds about 7 onsets a second in it (the synthetic talks
+  have about 2), so any motion lands near one: the oracle's margin is only about 0.05, the
+  target itself.
+* ``paced``: the same voices at 0.85 of their speed with 150 ms between words (espeak ``-g``),
+  about 5 onsets a second, as in unhurried recorded speech. It was chosen by its oracle alone,
+  before any model ran on it: the oracle's margin is about 0.12, so BC has room to show how
+  well a model follows.
+
+Material: ``python -m benchmarks.ood_speech --make [--material paced]`` writes the WAVs to
+``benchmarks/ood_speech/`` (``ood_speech_paced/``; needs espeak-ng and sox; the files are
+committed, so the check itself needs neither). ``python -m benchmarks.ood_speech [--model DIR]
+[--material paced]`` writes ``diffgesture_lite/results/ood_speech.json``
+(``ood_speech_paced.json``).
 """
 
 from __future__ import annotations
@@ -38,8 +49,15 @@ import torch
 from diffgesture_lite.resources import results_path
 
 HERE = Path(__file__).resolve().parent
-MATERIAL = HERE / "ood_speech"
-RESULTS = results_path("ood_speech.json")  # shipped: notebook 09 reads it
+# name -> folder of WAVs, espeak speed factor, pause between words (ms), results JSON (shipped:
+# notebook 09 and benchmarks.targets read them)
+MATERIALS = {
+    "dense": dict(folder=HERE / "ood_speech", rate=1.0, word_gap_ms=0, results=results_path("ood_speech.json")),
+    "paced": dict(folder=HERE / "ood_speech_paced", rate=0.85, word_gap_ms=150,
+                  results=results_path("ood_speech_paced.json")),
+}
+MATERIAL = MATERIALS["dense"]["folder"]
+RESULTS = MATERIALS["dense"]["results"]
 
 # written for this check
 TEXTS = [
@@ -86,10 +104,23 @@ VOICES = [
 ]
 
 
-def make_material(out: Path = MATERIAL, seed: int = 0) -> list[Path]:
-    """Speak every text once, each in its voice, into 16 kHz mono WAVs under ``out``."""
+def material(name: str) -> dict:
+    """The settings of a named set of material (see :data:`MATERIALS`)."""
+    if name not in MATERIALS:
+        raise ValueError(f"unknown material {name!r}; expected one of {list(MATERIALS)}")
+    return MATERIALS[name]
+
+
+def make_material(name: str = "dense", out: Path | None = None, seed: int = 0) -> list[Path]:
+    """Speak every text once, each in its voice, into 16 kHz mono WAVs under ``out`` (default:
+    the set's folder), at the set's pace."""
     import soundfile as sf
 
+    m = material(name)
+    out = m["folder"] if out is None else Path(out)
+    gap = m["word_gap_ms"]
+    if gap % 10:
+        raise ValueError(f"espeak-ng's word gap is in units of 10 ms, got {gap} ms")
     for tool in ("espeak-ng", "sox"):
         if shutil.which(tool) is None:
             raise RuntimeError(f"{tool} is not installed (Debian: apt-get install espeak-ng sox)")
@@ -97,9 +128,11 @@ def make_material(out: Path = MATERIAL, seed: int = 0) -> list[Path]:
     rng = np.random.default_rng(seed)
     paths = []
     with tempfile.TemporaryDirectory() as tmp:
-        for (name, voice, wpm, pitch, effects, snr), text in zip(VOICES, TEXTS):
-            raw, res = Path(tmp) / f"{name}_raw.wav", Path(tmp) / f"{name}.wav"
-            subprocess.run(["espeak-ng", "-v", voice, "-s", str(wpm), "-p", str(pitch), "-w", str(raw), text],
+        for (clip, voice, wpm, pitch, effects, snr), text in zip(VOICES, TEXTS):
+            raw, res = Path(tmp) / f"{clip}_raw.wav", Path(tmp) / f"{clip}.wav"
+            speed = int(round(wpm * m["rate"]))
+            pause = ["-g", str(gap // 10)] if gap else []            # espeak's word gap, in 10 ms
+            subprocess.run(["espeak-ng", "-v", voice, "-s", str(speed), "-p", str(pitch), *pause, "-w", str(raw), text],
                            check=True, capture_output=True)
             subprocess.run(["sox", str(raw), "-r", "16000", "-c", "1", "-b", "16", str(res), *effects, "norm", "-3"],
                            check=True, capture_output=True)
@@ -108,13 +141,15 @@ def make_material(out: Path = MATERIAL, seed: int = 0) -> list[Path]:
                 rms = float(np.sqrt(np.mean(y ** 2)))
                 y = y + rng.normal(0, rms / 10 ** (snr / 20), y.shape).astype(np.float32)
                 y = y / max(1.0, float(np.abs(y).max()) / 0.95)
-            path = out / f"{name}.wav"
+            path = out / f"{clip}.wav"
             sf.write(str(path), y, sr, subtype="PCM_16")
             paths.append(path)
     (out / "README.md").write_text(
         "Speech made for `benchmarks/ood_speech.py` with espeak-ng and sox (`python -m benchmarks.ood_speech "
-        "--make`); the texts are written for this check. sox dithers when it writes 16-bit samples, so a re-make "
-        "differs from the committed files by that dither (about 70 dB below the speech) and nothing else. One file per voice:\n\n"
+        f"--make --material {name}`); the texts are written for this check. sox dithers when it writes 16-bit samples, so a re-make "
+        "differs from the committed files by that dither (about 70 dB below the speech) and nothing else. "
+        + (f"Set `{name}`: every voice at {m['rate']:g} of the speed below, {gap} ms between words. " if name != "dense"
+           else "") + "One file per voice:\n\n"
         + "\n".join(f"- `{n}.wav`: espeak-ng voice `{v}`, {w} wpm, pitch {p}; sox `{' '.join(e) or '-'}`; "
                     + (f"white noise at {s:g} dB SNR" if s else "no added noise") for n, v, w, p, e, s in VOICES) + "\n")
     return paths
@@ -153,14 +188,15 @@ def oracle(audios: list, sk, mc) -> list[dict]:
     return out
 
 
-def run(model_dir=None, seeds=(0, 1, 2), material: Path = MATERIAL) -> dict:
+def run(model_dir=None, seeds=(0, 1, 2), folder: Path = MATERIAL) -> dict:
     from diffgesture_lite.checkpoint import load_model
     from diffgesture_lite.longseq import generate_long, load_audio
     from diffgesture_lite.metrics import audio_beats, beat_consistency, jitter, train_mean_change
 
-    files = sorted(material.glob("*.wav"))
+    folder = Path(folder)
+    files = sorted(folder.glob("*.wav"))
     if len(files) < 2:
-        raise FileNotFoundError(f"need at least 2 WAVs in {material}: run `python -m benchmarks.ood_speech --make`")
+        raise FileNotFoundError(f"need at least 2 WAVs in {folder}: run `python -m benchmarks.ood_speech --make`")
     model = load_model(model_dir)
     sk = model.cfg.skeleton
     mc = train_mean_change(sk)
@@ -195,21 +231,27 @@ def run(model_dir=None, seeds=(0, 1, 2), material: Path = MATERIAL) -> dict:
             "oracle_bc_own": float(np.mean([r["oracle"]["own"] for r in rows.values()])),
             "oracle_bc_other": float(np.mean([r["oracle"]["other"] for r in rows.values()])),
             "oracle_margin": float(om.mean()), "oracle_margin_se": float(om.std(ddof=1) / np.sqrt(len(om))),
-            "model": str(model_dir or "shipped"), "sampler": "ddpm-500, smooth t0=25, guidance 1.15",
+            "onsets_per_second": float(sum(r["n_onsets"] for r in rows.values()) / sum(r["seconds"] for r in rows.values())),
+            "material": folder.name, "model": str(model_dir or "shipped"), "sampler": "ddpm-500, smooth t0=25, guidance 1.15",
             "seconds": round(time.perf_counter() - t_start, 1), "torch": torch.__version__}
 
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--make", action="store_true", help="(re)make the speech material with espeak-ng and sox")
+    p.add_argument("--material", default="dense", choices=list(MATERIALS),
+                   help="dense: espeak's own pace; paced: slower, with pauses between words (default dense)")
     p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped model)")
-    p.add_argument("--out", type=Path, default=RESULTS)
+    p.add_argument("--out", type=Path, default=None, help="results JSON (default: the set's, in the package's results/)")
     args = p.parse_args(argv)
+    m = material(args.material)
     if args.make:
-        for path in make_material():
+        for path in make_material(args.material):
             print(f"wrote {path}")
         return {}
-    res = run(args.model)
+    res = run(args.model, folder=m["folder"])
+    args.out = m["results"] if args.out is None else args.out
+    print(f"{args.material}: {res['onsets_per_second']:.1f} onsets/s")
     print(f"BC own {res['bc_own']:.3f}, other clip's audio {res['bc_other']:.3f}: margin {res['margin']:+.3f} "
           f"(se {res['margin_se']:.3f}; {res['clips_with_positive_margin']}/{res['n_clips']} clips positive)")
     print(f"oracle (the talks' performer at the clip's onsets): BC own {res['oracle_bc_own']:.3f}, other "

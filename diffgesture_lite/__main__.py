@@ -40,8 +40,8 @@ def _positive(kind):
             v = kind(s)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a {kind.__name__}, got {s!r}") from None
-        if v <= 0:
-            raise argparse.ArgumentTypeError(f"expected a positive number, got {s}")
+        if not 0 < v < float("inf"):
+            raise argparse.ArgumentTypeError(f"expected a positive finite number, got {s}")
         return v
     return parse
 
@@ -76,6 +76,7 @@ def cmd_train(args) -> dict:
     settings = dict(RECIPES[recipe])
     if args.ema_decay is not None:
         settings["ema_decay"] = args.ema_decay
+    settings["lr"] = args.lr
     rank, world, device = _user_input("--device", init_distributed, args.device)   # torchrun: join its group
     torch.manual_seed(args.seed)
     tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed, n_talks=args.talks, voice=args.voice)
@@ -348,6 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--talks", type=_positive(int), default=None, help="training talks (default: the split's 48)")
     t.add_argument("--ema-decay", type=float, default=None,
                    help="average the weights for sampling with this decay (default: the recipe's, 0 = off)")
+    t.add_argument("--lr", type=_positive(float), default=5e-4,
+                   help="Adam's peak learning rate (default 5e-4, the authors'); the recipe's warm-up and decay scale it")
     t.add_argument("--voice", default="plain", choices=VOICES,
                    help="training talks' voice: plain (the test split's) or varied (a voice drawn per talk)")
     t.add_argument("--out", required=True, help="checkpoint folder to write")

@@ -132,6 +132,7 @@ def test_resume_on_the_command_line(tmp_path, capsys, monkeypatch):
            (["--resume", str(a), "--out", str(tmp_path / "d"), "--accumulate", "3"], "3 does not divide 8"),
            (["--resume", str(tmp_path / "nothing"), "--out", str(tmp_path / "d")], "no checkpoint folder"),
            (["--resume", str(a), "--out", str(tmp_path / "d"), "--ema-decay", "0.9"], "ema_decay"),
+           (["--resume", str(a), "--out", str(tmp_path / "d"), "--lr", "1e-3"], "lr 0.0005 there, 0.001 here"),
            (["--out", str(tmp_path / "d"), "--ema-decay", "1.5"], "ema_decay must be in [0, 1)")]
     for extra, match in bad:
         assert main([*CLI, *extra]) == 2, extra
@@ -153,3 +154,18 @@ def test_ema_decay_on_the_command_line(tmp_path):
     assert main([*CLI, "--out", str(tmp_path / "f")]) == 0
     assert json.loads((tmp_path / "f" / "model.json").read_text())["info"]["train_settings"]["ema_decay"] == 0.0
     assert load_training_state(tmp_path / "f").ema is None
+
+
+def test_lr_on_the_command_line(tmp_path, capsys):
+    """--lr sets Adam's peak lr (default the authors' 5e-4): recorded, and refused unless positive."""
+    assert main([*CLI, "--lr", "2e-3", "--out", str(tmp_path / "e")]) == 0
+    assert json.loads((tmp_path / "e" / "model.json").read_text())["info"]["train_settings"]["lr"] == 2e-3
+    assert load_training_state(tmp_path / "e").base_lrs == [2e-3]
+    assert main([*CLI, "--out", str(tmp_path / "f")]) == 0
+    assert load_training_state(tmp_path / "f").base_lrs == [5e-4]
+    capsys.readouterr()
+    for bad in ("0", "-1e-3", "inf", "nan", "fast"):
+        with pytest.raises(SystemExit) as e:      # argparse: usage and one error line, exit status 2
+            main([*CLI, "--lr", bad, "--out", str(tmp_path / "g")])
+        assert e.value.code == 2 and "--lr" in capsys.readouterr().err
+    assert not (tmp_path / "g").exists()
