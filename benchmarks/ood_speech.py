@@ -22,7 +22,7 @@ Two sets of material (:data:`MATERIALS`), the same twelve texts in the same twel
   have about 2), so any motion lands near one: the oracle's margin is only about 0.05, the
   target itself.
 * ``paced``: the same voices at 0.85 of their speed with 150 ms between words (espeak ``-g``),
-  about 5 onsets a second, as in unhurried recorded speech. It was chosen by its oracle alone,
+  about 5 onsets a second, nearer the pace of unhurried speech. It was chosen by its oracle alone,
   before any model ran on it: the oracle's margin is about 0.12, so BC has room to show how
   well a model follows.
 

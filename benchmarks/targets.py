@@ -3,7 +3,8 @@
     python -m benchmarks.targets [--readme README.md]
 
 Reads ``diffgesture_lite/results/eval_tiny.json`` (``python -m diffgesture_lite evaluate``),
-``diffgesture_lite/results/ood_speech.json`` (``python -m benchmarks.ood_speech``),
+``diffgesture_lite/results/ood_speech.json`` and ``ood_speech_paced.json`` (``python -m
+benchmarks.ood_speech [--material paced]``),
 ``benchmarks/results/stabilizer_effect.json`` and ``train_speed.json`` (``python -m benchmarks``)
 and the size of the shipped files, and writes the table between ``<!-- targets:start -->`` and
 ``<!-- targets:end -->`` in the README. A missed target says so.
@@ -47,13 +48,15 @@ def rows() -> list[tuple[str, str, float | None, bool | None, str]]:
         add("BC own audio - BC other window's audio", ">=", 0.05, me["BC"] - other["BC"],
             f"{me['BC']:.3f} - {other['BC']:.3f}", fmt="{:.3f}")
         add("Diversity / ground truth's", ">=", 0.8, me["Diversity"] / gt["Diversity"])
-    ood = _load(results_path("ood_speech.json"))
-    if ood:
-        add("speech it never heard (espeak-ng + sox): BC own - BC other clip's audio", ">=", 0.05, ood["margin"],
-            f"{ood['bc_own']:.3f} - {ood['bc_other']:.3f}, se {ood['margin_se']:.3f}, "
-            f"{ood['clips_with_positive_margin']}/{ood['n_clips']} clips positive"
-            + (f"; oracle (the talks' performer at the clip's onsets) {ood['oracle_margin']:+.3f}, "
-               f"se {ood['oracle_margin_se']:.3f}" if "oracle_margin" in ood else ""), fmt="{:.3f}")
+    for key, label in (("ood_speech.json", "dense"), ("ood_speech_paced.json", "paced")):
+        ood = _load(results_path(key))
+        if ood:
+            rate = f", {ood['onsets_per_second']:.1f} onsets/s" if "onsets_per_second" in ood else ""
+            add(f"speech it never heard (espeak-ng + sox, {label}{rate}): BC own - BC other clip's audio", ">=", 0.05,
+                ood["margin"], f"{ood['bc_own']:.3f} - {ood['bc_other']:.3f}, se {ood['margin_se']:.3f}, "
+                f"{ood['clips_with_positive_margin']}/{ood['n_clips']} clips positive"
+                + (f"; oracle (the talks' performer at the clip's onsets) {ood['oracle_margin']:+.3f}, "
+                   f"se {ood['oracle_margin_se']:.3f}" if "oracle_margin" in ood else ""), fmt="{:.3f}")
     st = _load(HERE / "results" / "stabilizer_effect.json")
     if st:
         m = st["measurements"]["metrics"]
