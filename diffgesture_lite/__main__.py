@@ -57,8 +57,9 @@ def cmd_train(args) -> dict:
     from .checkpoint import load_training_state, save_model, save_training_state
     from .config import context_flags, preset
     from .data import SyntheticCoSpeech
+    from .distributed import init_distributed
     from .model import DiffGesture
-    from .train import RECIPES, TrainSetupError, init_distributed, train
+    from .train import RECIPES, TrainSetupError, train
 
     out = Path(args.out)
     if args.resume is not None and Path(args.resume).resolve() == out.resolve():

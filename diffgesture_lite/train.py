@@ -19,18 +19,8 @@ The course's recipe for the tiny model (:data:`RECIPES`) adds, beyond the paper,
 
 Several processes, shards, resuming (beyond the paper's single GPU)
 -----------------------------------------------------------------
-Under ``torchrun --nproc_per_node=N`` (after :func:`init_distributed`, which the command line
-calls) the same :func:`train` wraps the model in DistributedDataParallel (gloo on CPUs, NCCL on
-GPUs). ``batch_size`` is always the *global* batch: it is cut into ``S = processes x accumulate``
-equal shards, and process r computes shards ``r * accumulate .. (r + 1) * accumulate - 1`` of every
-step's batch (``accumulate`` > 1 adds their gradients before the step, as a smaller GPU needs for
-the paper's batch 128). Every process draws the same epoch order from a generator seeded with
-``seed``; shard j draws its t, noise, null-context and augmentation from its own generator,
-seeded from ``(seed, j)``. The result depends on S, not on how the shards are spread over
-processes: 2 processes x 1 shard equal 1 process x 2 shards to float rounding. The audio
-encoder's BatchNorm normalises each shard by its own statistics (as each process does without
-SyncBatchNorm), and its running statistics are the mean over the shards after every step.
-With S = 1 one generator gives the order and the draws, as before these options existed.
+Under ``torchrun`` the same :func:`train` runs on every process; how the global batch is cut
+into shards, seeded and averaged is in :mod:`~diffgesture_lite.distributed`.
 
 :func:`train` returns the run's :class:`TrainState` in ``history["state"]`` (live weights,
 Adam's moments, the EMA, every generator, the epoch order and the history so far);
@@ -43,22 +33,28 @@ autocast on CUDA; on a CPU it is refused.
 from __future__ import annotations
 
 import contextlib
-import inspect
 import math
-import os
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
 import torch
-import torch.distributed as dist
 
 from .augment import AudioAugment
 from .data import SyntheticCoSpeech
+from .distributed import (
+    LossModule,
+    average_running_stats,
+    gather_generator_states,
+    process_group,
+    reduce_loss_and_stop,
+    running_stats,
+    shard_seed,
+    wrap,
+)
 from .model import DiffGesture
 
 __all__ = ["train", "validation_loss", "make_optimizer", "lr_factor", "RECIPES", "TrainState", "TrainSetupError",
-           "init_distributed", "shard_seed", "AMP_MODES", "EMA"]
+           "AMP_MODES", "EMA"]
 
 # training settings of the two recipes (the model-side half lives in config.COURSE_RECIPE)
 RECIPES: dict[str, dict] = {
@@ -127,68 +123,6 @@ class EMA:
 
     def copy_to(self, model: torch.nn.Module) -> None:
         model.load_state_dict(self.shadow)
-
-
-# ----------------------------------------------------------------------------------------------
-# several processes
-# ----------------------------------------------------------------------------------------------
-
-
-def init_distributed(device: str | torch.device = "cpu") -> tuple[int, int, torch.device]:
-    """Join the process group that ``torchrun`` describes in the environment, if it does.
-
-    Returns ``(rank, world_size, device)``. Under torchrun (``WORLD_SIZE`` set) the group is
-    started once with NCCL for ``device="cuda"`` (each process on ``cuda:LOCAL_RANK``) or gloo
-    for ``"cpu"``; without it nothing is started and the answer is ``(0, 1, device)``. CUDA is used
-    only when asked for, and asking for it without a GPU is a ValueError.
-    """
-    device = torch.device(device)
-    if device.type not in ("cpu", "cuda"):
-        raise TrainSetupError(f"device must be 'cpu' or 'cuda', got {str(device)!r}")
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise TrainSetupError("device 'cuda' was asked for, but torch sees no CUDA GPU here")
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
-        return 0, 1, device
-    local = int(os.environ.get("LOCAL_RANK", "0"))
-    if device.type == "cuda":
-        device = torch.device("cuda", local)
-        torch.cuda.set_device(device)
-    if not dist.is_initialized():
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    return dist.get_rank(), dist.get_world_size(), device
-
-
-def _process_group() -> tuple[int, int]:
-    """(rank, world size) of the running process group, (0, 1) without one."""
-    if dist.is_available() and dist.is_initialized():
-        return dist.get_rank(), dist.get_world_size()
-    return 0, 1
-
-
-def shard_seed(seed: int, shard: int) -> int:
-    """The seed of shard ``shard``'s generator in a run seeded with ``seed`` (S > 1 shards)."""
-    return int(np.random.SeedSequence([int(seed), int(shard)]).generate_state(1)[0])
-
-
-class _LossModule(torch.nn.Module):
-    """DiffGesture.loss as a forward, so that DistributedDataParallel sees the computation."""
-
-    def __init__(self, model: DiffGesture):
-        super().__init__()
-        self.model = model
-
-    def forward(self, batch: dict, generator: torch.Generator, t_per_clip: int) -> torch.Tensor:
-        return self.model.loss(batch, generator=generator, t_per_clip=t_per_clip)
-
-
-def _running_stats(model: torch.nn.Module) -> list[torch.Tensor]:
-    """The buffers a training forward changes: BatchNorm's running mean, variance and count."""
-    out = []
-    for m in model.modules():
-        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.track_running_stats:
-            out += [m.running_mean, m.running_var, m.num_batches_tracked]
-    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -283,19 +217,6 @@ def _check_resume(state: TrainState, model: DiffGesture, settings: dict, steps: 
                               f"the run has {settings['shards']} shards")
 
 
-def _gather_states(gens: list[torch.Generator], device: torch.device, world: int) -> list[torch.Tensor]:
-    """Every shard's generator state (uint8, CPU), from all processes, shard 0 first."""
-    mine = [g.get_state() for g in gens]
-    if world == 1:
-        return mine
-    out = []
-    for st in mine:   # all processes hold the same number of shards, of the same kind
-        parts = [torch.empty_like(st, device=device) for _ in range(world)]
-        dist.all_gather(parts, st.to(device))
-        out.append([p.cpu() for p in parts])
-    return [out[a][r] for r in range(world) for a in range(len(mine))]   # shard j = r * A + a
-
-
 # ----------------------------------------------------------------------------------------------
 # the loop
 # ----------------------------------------------------------------------------------------------
@@ -326,7 +247,7 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
     """
     from tqdm.auto import tqdm
 
-    rank, world = _process_group()
+    rank, world = process_group()
     if steps < 1:
         raise TrainSetupError(f"steps must be >= 1, got {steps}")
     if max_seconds is not None and max_seconds <= 0:
@@ -393,15 +314,9 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
     else:
         base_lrs = [group["lr"] for group in opt.param_groups]
         perm, pos = torch.randperm(len(train_ds), generator=g_order), 0
-    net = _LossModule(model)
+    net = LossModule(model)
     if world > 1:
-        from torch.nn.parallel import DistributedDataParallel
-
-        # buffers are not broadcast from process 0 at every forward: the BatchNorm statistics are
-        # averaged over the shards below (the keyword's name changed in torch 2.14)
-        no_sync = ({"forward_sync_buffers": False} if "forward_sync_buffers" in
-                   inspect.signature(DistributedDataParallel.__init__).parameters else {"broadcast_buffers": False})
-        net = DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None, **no_sync)
+        net = wrap(net, device)
     autocast = (lambda: torch.autocast("cuda", dtype=torch.bfloat16)) if amp == "bf16" else contextlib.nullcontext
     model.train()
     t_start = time.perf_counter()
@@ -414,7 +329,7 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
         idx = perm[pos:pos + batch_size]
         pos += batch_size
         opt.zero_grad(set_to_none=True)
-        stats = [v.clone() for v in _running_stats(model)] if shards > 1 else None
+        stats = [v.clone() for v in running_stats(model)] if shards > 1 else None
         new_stats, loss_sum = [], torch.zeros((), device=device)
         for a, j in enumerate(mine):
             batch = {k: v.to(device) for k, v in train_ds.batch(idx[j * b:(j + 1) * b]).items()}  # shard j
@@ -427,24 +342,14 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
                 (loss / accumulate if accumulate > 1 else loss).backward()
             loss_sum += loss.detach().float()
             if stats is not None:   # every shard starts from the step's running statistics
-                new_stats.append([v.clone() for v in _running_stats(model)])
-                for v, v0 in zip(_running_stats(model), stats):
+                new_stats.append([v.clone() for v in running_stats(model)])
+                for v, v0 in zip(running_stats(model), stats):
                     v.copy_(v0)
         stop = max_seconds is not None and rank == 0 and time.perf_counter() - t_start > max_seconds
-        if world > 1:   # one message: the global batch's loss and process 0's time check
-            msg = torch.stack([loss_sum, torch.tensor(float(stop), device=device)])
-            dist.all_reduce(msg)
-            loss_sum, stop = msg[0], bool(msg[1] > 0)
-        if stats is not None:   # running statistics: the mean over all shards; the count, one per step
-            with torch.no_grad():
-                for i, v in enumerate(_running_stats(model)):
-                    if not v.is_floating_point():
-                        v.copy_(new_stats[0][i])
-                        continue
-                    v.copy_(torch.stack([s[i] for s in new_stats]).mean(0))
-                    if world > 1:
-                        dist.all_reduce(v)
-                        v.div_(world)
+        if world > 1:   # the global batch's loss and process 0's time check
+            loss_sum, stop = reduce_loss_and_stop(loss_sum, stop, device)
+        if stats is not None:   # running statistics: the mean over all shards
+            average_running_stats(model, new_stats, world)
         gn = torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
         for group, base in zip(opt.param_groups, base_lrs):
             group["lr"] = base * lr_factor(step - 1, steps, warmup_steps, final_lr_ratio)
@@ -471,7 +376,7 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
     hist["state"] = TrainState(
         step=step, steps=steps, settings=settings, config=model.cfg.to_dict(), model=cpu(model.state_dict()),
         optimizer=_cpu_optimizer_state(opt.state_dict()), base_lrs=base_lrs, rng_order=g_order.get_state(),
-        rng_shards=_gather_states([g for g in gens], device, world), perm=perm.clone(), pos=pos,
+        rng_shards=gather_generator_states(gens, device, world), perm=perm.clone(), pos=pos,
         history={k: list(v) for k, v in hist.items()}, ema=None if ema is None else cpu(ema.shadow),
         ema_updates=0 if ema is None else ema.updates)
     if ema is not None:

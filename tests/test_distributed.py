@@ -12,7 +12,8 @@ from safetensors.torch import load_file
 import diffgesture_lite.train as train_module
 from diffgesture_lite import DiffGesture, SyntheticCoSpeech, preset
 from diffgesture_lite.__main__ import main
-from diffgesture_lite.train import TrainSetupError, shard_seed, train
+from diffgesture_lite.distributed import shard_seed
+from diffgesture_lite.train import TrainSetupError, train
 
 ARGS = ["train", "--talks", "1", "--steps", "4", "--batch-size", "8", "--recipe", "paper", "--val-every", "1000",
         "--quiet"]
@@ -55,7 +56,7 @@ def test_shards_draw_from_their_own_generators():
 def test_a_global_batch_the_processes_do_not_divide_is_refused(monkeypatch):
     tr = SyntheticCoSpeech("val", n_talks=1)
     m = DiffGesture(preset("tiny", diffusion_steps=20))
-    monkeypatch.setattr(train_module, "_process_group", lambda: (0, 2))   # as under torchrun with 2 processes
+    monkeypatch.setattr(train_module, "process_group", lambda: (0, 2))   # as under torchrun with 2 processes
     monkeypatch.setattr(DiffGesture, "loss", lambda *a, **k: pytest.fail("a step ran"))
     with pytest.raises(TrainSetupError, match=r"2 process\(es\) x 1 .* 2 does not divide 7"):
         train(m, tr, steps=2, batch_size=7, progress=False)
