@@ -16,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from diffgesture_lite.evaluate import write_between_markers
+from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE, write_between_markers
 from diffgesture_lite.resources import DEFAULT_MODEL_PATH, results_path
 
 HERE = Path(__file__).resolve().parent
@@ -43,8 +43,11 @@ def rows() -> list[tuple[str, str, float | None, bool | None, str]]:
         add("jerk / ground truth's", "<=", 2, me["jerk"] / gt["jerk"], f"{me['jerk']:.1f} vs {gt['jerk']:.1f}")
         add("FGD", "<=", 7, me["FGD"])
         add("FGD own audio / FGD other window's audio", "<=", 0.6, me["FGD"] / other["FGD"],
-            f"{me['FGD']:.3f} / {other['FGD']:.3f}" + "".join(
-                f"; oracle with the other audio {v['FGD']:.2f}" for k, v in r.items() if k.startswith("oracle")))
+            f"{me['FGD']:.3f} / {other['FGD']:.3f}"
+            + (f"; oracle with the other audio {r[OTHER_ORACLE]['FGD']:.2f}" if OTHER_ORACLE in r else "")
+            + (f"; oracle of audio alone (words unheard) with its own audio {r[WORDLESS_ORACLE]['FGD']:.2f}, ratio "
+               f"{r[WORDLESS_ORACLE]['FGD'] / r[OTHER_ORACLE]['FGD']:.2f}" if WORDLESS_ORACLE in r and OTHER_ORACLE in r
+               else ""))
         add("BC own audio - BC other window's audio", ">=", 0.05, me["BC"] - other["BC"],
             f"{me['BC']:.3f} - {other['BC']:.3f}", fmt="{:.3f}")
         add("Diversity / ground truth's", ">=", 0.8, me["Diversity"] / gt["Diversity"])

@@ -372,17 +372,24 @@ def make_talk(index: int, split: str = "train", skeleton: str | Skeleton = "ted_
 
 
 def performed_by(script_talk: int, speaker_talk: int, split: str = "train", skeleton: str | Skeleton = "ted_gesture",
-                 seconds: float = 16.0, seed: int = 0) -> np.ndarray:
+                 seconds: float = 16.0, seed: int = 0, shuffle_words: np.random.Generator | None = None) -> np.ndarray:
     """Talk ``script_talk``'s script gestured by talk ``speaker_talk``'s speaker: (T, pose_dim) dirs.
 
     The motion a perfect model would make if it heard ``script_talk``'s audio but had the style
     (rest pose, handedness, amplitude, sway) of ``speaker_talk``'s speaker: the oracle of the
     "other window's audio" control of :func:`~diffgesture_lite.evaluate.evaluate`.
     ``performed_by(i, i)`` is talk ``i``'s own ``dirs``.
+
+    ``shuffle_words`` (a generator) permutes the script's words over its syllables first. The
+    voices do not say the words, so the word-cued iconic gestures ("big", "me", "up") then land on
+    random syllables, as many as before: what a perfect model of *audio* alone can do at best,
+    since it hears every syllable, stress and pause but not which word it is.
     """
     sk = get_skeleton(skeleton)
     _, _, style, _, phase = _talk_draws(speaker_talk, split, seconds, seed)
     script = _talk_draws(script_talk, split, seconds, seed)[3]
+    if shuffle_words is not None:
+        script = dict(script, token=shuffle_words.permutation(script["token"]))
     return _render_motion(script, style, seconds, sk, phase=phase)
 
 
@@ -513,12 +520,13 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
         """Model-space poses back to unit direction vectors: add the mean, renormalise."""
         return normalize_dirs(poses + self.mean_dir.to(poses), self.skeleton)
 
-    def swapped_script_poses(self, shift: int) -> torch.Tensor:
+    def swapped_script_poses(self, shift: int, shuffle_words: np.random.Generator | None = None) -> torch.Tensor:
         """(W, 34, C) model-space poses of every window as gestured to another talk's script.
 
         Window ``w`` gets the motion of :func:`performed_by`: its own speaker gesturing the script of
         the talk whose window sits ``shift`` windows earlier (what ``torch.roll(audio, shift, 0)``
         puts in its place), with its own 4 seed poses. ``shift`` must be a whole number of talks.
+        ``shuffle_words`` is passed on (``shift=0`` with it: the windows' own audio, words unheard).
         """
         per_talk = {int((self.talk_index == k).sum()) for k in range(len(self.talks))}
         if len(per_talk) != 1 or shift % next(iter(per_talk)) != 0:
@@ -528,7 +536,7 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
         out = self.poses.clone()
         for k in range(n):
             dirs = torch.from_numpy(performed_by((k - step) % n, k, self.split, self.skeleton, self.talk_seconds,
-                                                 self.seed))
+                                                 self.seed, shuffle_words=shuffle_words))
             for w in torch.nonzero(self.talk_index == k).flatten().tolist():
                 s = int(self.start_frame[w])
                 out[w, N_PRE_POSES:] = dirs[s + N_PRE_POSES:s + N_POSES] - self.mean_dir

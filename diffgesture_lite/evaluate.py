@@ -3,7 +3,10 @@
 Rows: the ground truth; the model; and two controls that a model which really listens to the
 audio must beat: the null context (unconditional samples) and samples conditioned on the audio
 of a *different* window (scored against the window's own audio). Seed poses are the ground
-truth's first 4 frames, as in the authors' test script.
+truth's first 4 frames, as in the authors' test script. Two oracles, rendered by the data
+generator rather than sampled, say what a perfect model would score: with the other window's
+audio (that talk's script, gestured by this window's speaker), and with the window's own audio
+but without its words (:func:`wordless_oracle`), the most that a model of audio alone can reach.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ from .metrics import (
 )
 from .sampling import SamplingConfig
 
-__all__ = ["evaluate", "make_scorer", "results_table", "write_between_markers", "sample_split"]
+__all__ = ["evaluate", "make_scorer", "results_table", "write_between_markers", "sample_split", "wordless_oracle",
+           "OTHER_ORACLE", "WORDLESS_ORACLE"]
 
 
 def sample_split(model, ds: SyntheticCoSpeech, audio=None, unconditional: bool = False, batch_size: int = 256,
@@ -70,6 +74,28 @@ def make_scorer(test_ds: SyntheticCoSpeech, train_ds: SyntheticCoSpeech, ae, see
     return score
 
 
+OTHER_ORACLE = "oracle: other window's script, own speaker"
+WORDLESS_ORACLE = "oracle: own audio, words unheard"
+WORDLESS_DRAWS = 8
+
+
+def wordless_oracle(test_ds: SyntheticCoSpeech, score, seed: int = 0, draws: int = WORDLESS_DRAWS) -> dict:
+    """The best a model of the audio alone can do with the windows' own audio (no sampling).
+
+    The voices do not say the words, yet 7.5 % of syllables are words ("big", "me", "up") that the
+    speaker gestures iconically. :meth:`SyntheticCoSpeech.swapped_script_poses` with ``shift=0`` and
+    ``shuffle_words`` renders each talk's own script with its words shuffled over the syllables:
+    every beat, stress and pause right, the iconic gestures on random syllables. Scored ``draws``
+    times (seeded from ``seed``); the row is the mean of the draws, with ``FGD_draws`` kept for their
+    spread.
+    """
+    runs = [score(test_ds.swapped_script_poses(0, shuffle_words=np.random.default_rng([seed, 97, d])))
+            for d in range(draws)]
+    row = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
+    row["FGD_draws"] = [r["FGD"] for r in runs]
+    return row
+
+
 def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: SyntheticCoSpeech | None = None,
              ae=None, controls: bool = True, sampling: SamplingConfig | None = None, **overrides) -> dict:
     """Metrics of ground truth, the model and (with ``controls``) the two controls.
@@ -93,7 +119,8 @@ def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: Syntheti
         poses = sample_split(model, test_ds, sampling=s, **kw)
         rows[name] = score(poses, time.perf_counter() - t)
     if controls:  # what a perfect model would score with the other window's audio (no sampling)
-        rows["oracle: other window's script, own speaker"] = score(test_ds.swapped_script_poses(shift))
+        rows[OTHER_ORACLE] = score(test_ds.swapped_script_poses(shift))
+        rows[WORDLESS_ORACLE] = wordless_oracle(test_ds, score, s.seed)
     return {"rows": rows, "n_clips": len(test_ds), "sampling": s.to_dict(),
             "sampler": s.describe(model.schedule.num_steps), "torch": torch.__version__,
             "threads": torch.get_num_threads()}

@@ -156,3 +156,23 @@ def test_scorer_gives_zero_fgd_for_the_ground_truth_and_markers_are_replaced(tmp
     assert "old" not in readme.read_text() and "| noisy |" in readme.read_text() and readme.read_text().endswith("b\n")
     with pytest.raises(ValueError, match="markers"):
         write_between_markers(readme, "nothing", table)
+
+
+def test_evaluate_has_its_controls_and_both_oracles():
+    """evaluate(): the model, the two sampled controls and the two rendered oracles; the oracle
+    without words keeps the window's own beats, so its BC is above the other script's."""
+    from diffgesture_lite import DiffGesture, preset
+    from diffgesture_lite.data import SyntheticCoSpeech
+    from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE, evaluate
+
+    torch.manual_seed(0)
+    model = DiffGesture(preset("tiny", diffusion_steps=8))
+    test, train = SyntheticCoSpeech("test", n_talks=4), SyntheticCoSpeech("train", n_talks=2)   # 84 windows
+    model.set_pose_statistics(train.mean_dir, train.poses)
+    res = evaluate(model, test, train, seed=0)
+    assert list(res["rows"]) == ["ground truth", "DiffGesture (tiny)", "control: null context",
+                                 "control: other window's audio", OTHER_ORACLE, WORDLESS_ORACLE]
+    rows = res["rows"]
+    assert res["n_clips"] == len(test) and abs(rows["ground truth"]["FGD"]) < 1e-6
+    assert len(rows[WORDLESS_ORACLE]["FGD_draws"]) == 8
+    assert rows[WORDLESS_ORACLE]["FGD"] > 0 and rows[WORDLESS_ORACLE]["BC"] > rows[OTHER_ORACLE]["BC"]

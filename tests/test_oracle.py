@@ -60,3 +60,40 @@ def test_performed_at_strokes_on_the_strong_onsets_only():
     np.testing.assert_array_equal(performed_at(onsets[p], strength[p], seconds=8.0, split="val"), dirs)
     with pytest.raises(ValueError, match="one length"):
         performed_at(onsets, strength[:-1], seconds=8.0)
+
+
+def test_shuffled_words_move_only_the_iconic_gestures():
+    """shuffle_words permutes the words over the syllables: a talk with no iconic word keeps its
+    motion exactly, one with iconic words changes, and the same generator seed repeats the draw."""
+    from diffgesture_lite.data import ICONIC_TOKENS
+
+    iconic = list(ICONIC_TOKENS.values())
+    with_iconic, without = [], []
+    for i in range(30):
+        t = make_talk(i, "val", seconds=4.0, with_audio=False)
+        (with_iconic if np.isin(t.words, iconic).any() else without).append(i)
+    assert with_iconic and without
+    g = lambda s: np.random.default_rng(s)  # noqa: E731
+    i = without[0]
+    np.testing.assert_array_equal(performed_by(i, i, "val", seconds=4.0, shuffle_words=g(0)),
+                                  make_talk(i, "val", seconds=4.0, with_audio=False).dirs)
+    i = with_iconic[0]
+    own = make_talk(i, "val", seconds=4.0, with_audio=False).dirs
+    a, b = (performed_by(i, i, "val", seconds=4.0, shuffle_words=g(s)) for s in (0, 0))
+    np.testing.assert_array_equal(a, b)
+    assert any(np.abs(performed_by(i, i, "val", seconds=4.0, shuffle_words=g(s)) - own).max() > 0.05 for s in range(5))
+
+
+def test_wordless_oracle_is_the_mean_of_its_draws():
+    from diffgesture_lite.evaluate import make_scorer, wordless_oracle
+    from diffgesture_lite.metrics import load_feature_extractor
+
+    ds = SyntheticCoSpeech("val", n_talks=3, talk_seconds=6.0)
+    score = make_scorer(ds, ds, load_feature_extractor())
+    row = wordless_oracle(ds, score, seed=0, draws=3)
+    assert len(row["FGD_draws"]) == 3 and row["FGD"] == pytest.approx(np.mean(row["FGD_draws"]))
+    assert row["FGD"] >= 0 and score(ds.poses)["FGD"] == pytest.approx(0, abs=1e-3)
+    assert wordless_oracle(ds, score, seed=0, draws=3) == row                  # seeded: it repeats
+    # the seed poses stay the truth's
+    torch.testing.assert_close(ds.swapped_script_poses(0, shuffle_words=np.random.default_rng(0))[:, :4],
+                               ds.poses[:, :4])
