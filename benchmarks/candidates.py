@@ -11,7 +11,7 @@ This script gathers the four files of each candidate (its ``model.json``, EVAL, 
 ``diffgesture_lite/results/shipped_candidates.json``, with the targets' measures computed from
 them, so that the README's comparison of candidates comes from one file:
 
-    python -m benchmarks.candidates --add NAME DIR EVAL.json OOD.json PACED.json [--add ...]
+    python -m benchmarks.candidates --add NAME DIR EVAL.json OOD.json PACED.json [--add ...] [--readme README.md]
 
 The checkpoints themselves stay out of the repository (only the chosen one is shipped).
 """
@@ -22,6 +22,7 @@ import argparse
 import json
 from pathlib import Path
 
+from diffgesture_lite.evaluate import write_between_markers
 from diffgesture_lite.resources import results_path
 
 RESULTS = results_path("shipped_candidates.json")
@@ -64,6 +65,7 @@ def main(argv=None) -> dict:
     p.add_argument("--add", nargs=5, action="append", default=[], metavar=("NAME", "DIR", "EVAL", "OOD", "PACED"),
                    help="a candidate: its name, checkpoint folder, evaluate JSON and ood_speech JSONs (dense, paced)")
     p.add_argument("--out", type=Path, default=RESULTS)
+    p.add_argument("--readme", default=None, help="README to update between <!-- candidates --> markers")
     args = p.parse_args(argv)
     if args.add:
         res = {"note": "the candidates for the shipped model, each evaluated with the default sampler (DDPM-500, "
@@ -73,7 +75,10 @@ def main(argv=None) -> dict:
         args.out.write_text(json.dumps(res, indent=1))
     else:
         res = json.loads(args.out.read_text())
-    print(table(res))
+    text = table(res)
+    print(text)
+    if args.readme:
+        write_between_markers(args.readme, "candidates", text)
     return res
 
 
