@@ -57,7 +57,6 @@ MATERIALS = {
                   results=results_path("ood_speech_paced.json")),
 }
 MATERIAL = MATERIALS["dense"]["folder"]
-RESULTS = MATERIALS["dense"]["results"]
 
 # written for this check
 TEXTS = [
