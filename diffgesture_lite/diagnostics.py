@@ -16,6 +16,10 @@ the ones the course uses to decide what a training recipe must fix:
 * :func:`jitter_injected`: the final sample's jerk when the chain runs naive noise down to step
   t and noise-free (z = 0) below it: how much of the jitter the per-frame noise z of the last t
   steps injects.
+
+And one helper to *look* at a chain: :func:`chain_snapshots` keeps x_t and the x0 estimate of one
+DDPM chain at chosen t, and :func:`draw_filmstrip` draws them as a filmstrip (a pose per t, and
+the right wrist's height over the frames), the figure notebooks 04, 05 and 09 show.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ from .metrics import jitter
 from .sampling import SamplingConfig
 from .stabilizer import make_strategy
 
-__all__ = ["error_by_t", "jitter_along_chain", "jitter_injected", "DEFAULT_TS"]
+__all__ = ["error_by_t", "jitter_along_chain", "jitter_injected", "chain_snapshots", "draw_filmstrip",
+           "DEFAULT_TS"]
 
 DEFAULT_TS = (1, 2, 5, 10, 25, 50, 100, 200, 300, 400, 500)
 
@@ -83,24 +88,13 @@ def jitter_along_chain(model, ds, ts=DEFAULT_TS, n: int = 32, sampling: Sampling
     "jerk_truth": float}``; jerk of joint positions in units/s^3.
     """
     model.eval()
-    x0, seed_poses, kw = _inputs(model, ds, n)
-    s = model.resolve_sampling(sampling)
-    if s.sampler != "ddpm":
-        raise ValueError(f"jitter_along_chain needs the DDPM sampler (every t on the trajectory), got {s.sampler!r}")
-    final, traj = model.sample(seed_poses, **kw, sampling=s, return_trajectory=True)
+    x0, _, kw = _inputs(model, ds, n)
+    snap = chain_snapshots(model, dict(kw, poses=x0), ts, sampling=sampling)   # the clips' first frames seed them
     sk = model.cfg.skeleton
-    ctx = model.context(model.normalize(seed_poses), **kw)
-    eps_fn = model.guided_eps_fn(ctx, s.guidance)
-    sch = model.schedule
-    out = {"t": [], "jerk_x_t": [], "jerk_x0_hat": []}
-    for t in ts:
-        x_t = model.normalize(traj[t])                                   # back to the diffusion space
-        x0_hat = model.denormalize((x_t - sch.sqrt_one_minus_alpha_bars[t] * eps_fn(x_t, t)) / sch.sqrt_alpha_bars[t])
-        x_t = traj[t]
-        out["t"].append(int(t))
-        out["jerk_x_t"].append(jitter(_dirs(model, x_t).numpy(), sk)["jerk"])
-        out["jerk_x0_hat"].append(jitter(_dirs(model, x0_hat).numpy(), sk)["jerk"])
-    out["jerk_final"] = jitter(_dirs(model, final).numpy(), sk)["jerk"]
+    out = {"t": snap["t"],
+           "jerk_x_t": [jitter(_dirs(model, x).numpy(), sk)["jerk"] for x in snap["x_t"]],
+           "jerk_x0_hat": [jitter(_dirs(model, x).numpy(), sk)["jerk"] for x in snap["x0_hat"]]}
+    out["jerk_final"] = jitter(_dirs(model, snap["sample"]).numpy(), sk)["jerk"]
     out["jerk_truth"] = jitter(_dirs(model, x0).numpy(), sk)["jerk"]
     return out
 
@@ -131,3 +125,96 @@ def jitter_injected(model, ds, quiet_below=(0, 5, 10, 25, 50, 100), n: int = 32,
         out["quiet_below"].append(int(q))
         out["jerk"].append(jitter(_dirs(model, model.denormalize(x)).numpy(), model.cfg.skeleton)["jerk"])
     return out
+
+
+@torch.no_grad()
+def chain_snapshots(model, batch, ts, generator: torch.Generator | None = None,
+                    sampling: SamplingConfig | None = None, **overrides) -> dict:
+    """x_t and the model's x0 estimate at the steps ``ts`` of one DDPM chain, for a filmstrip.
+
+    The chain is ``model.sample(batch=batch, sampling=sampling, generator=generator,
+    return_trajectory=True, **overrides)``: the paper's sampler unless told otherwise (DDPM-500,
+    smooth sampling t0 = 25, the config's guidance; ``strategy="naive"`` etc. as keywords), and it
+    must be DDPM so that the trajectory holds every t. At each t the estimate is formed from x_t
+    with the same guided epsilon the sampler used, in the model's diffusion space,
+
+        x0_hat(t) = (x_t - sqrt(1 - alphabar_t) eps_hat(x_t, t)) / sqrt(alphabar_t),
+
+    and scaled back to poses. ``t = 0`` is allowed: x_0 is the sample and so is its estimate.
+
+    batch: a dict as :meth:`DiffGesture.sample` takes it (``poses`` (B, >= n_pre, C) whose first
+    ``n_pre_poses`` frames seed the clip, and ``audio`` (B, 36267) / ``words`` / ``speaker`` as
+    the config needs). ts: steps in 0..T, in any order. generator: the chain's randomness
+    (default: the sampling config's seed), so that a call repeats.
+
+    Returns ``{"t": [S ints], "x_t": (S, B, N, C), "x0_hat": (S, B, N, C), "sample": (B, N, C)}``,
+    all mean-subtracted poses (``model.to_directions`` turns them into unit bones).
+    """
+    s = model.resolve_sampling(sampling, **overrides)
+    if s.sampler != "ddpm":
+        raise ValueError(f"chain_snapshots needs the DDPM sampler (every t on the trajectory), got {s.sampler!r}")
+    sch = model.schedule
+    ts = [int(t) for t in ts]
+    if not ts or any(not 0 <= t <= sch.num_steps for t in ts):
+        raise ValueError(f"ts must be steps in 0..{sch.num_steps}, got {ts}")
+    final, traj = model.sample(batch=batch, sampling=s, generator=generator, return_trajectory=True)
+    model.eval()
+    seed = model.normalize(batch["poses"][:, : model.cfg.n_pre_poses])        # (B, n_pre, C) diffusion space
+    eps_fn = model.guided_eps_fn(model.batch_context(dict(batch, poses=seed)), s.guidance)   # the sampler's eps_hat
+    x_t, x0_hat = [], []
+    for t in ts:
+        x = model.normalize(traj[t])                                          # (B, N, C) diffusion space
+        if t == 0:
+            est = x                                                           # the sample is its own estimate
+        else:
+            est = (x - sch.sqrt_one_minus_alpha_bars[t] * eps_fn(x, t)) / sch.sqrt_alpha_bars[t]
+        x_t.append(traj[t])
+        x0_hat.append(model.denormalize(est))
+    return {"t": ts, "x_t": torch.stack(x_t), "x0_hat": torch.stack(x0_hat), "sample": final}
+
+
+def draw_filmstrip(snapshots: dict, model, clip: int = 0, frame: int = 20, axes=None, label: str | None = None,
+                   joint: str = "right_wrist", ylim=(-1.0, 0.9)):
+    """Draw :func:`chain_snapshots` of one clip: three rows, one column per t.
+
+    Row 1: x_t at ``frame`` (the bones renormalised, so even noise draws as a skeleton) over the
+    final sample's pose in grey; row 2: the x0 estimate from that x_t; row 3: the ``joint``'s
+    height over the frames, x_t (red), the estimate (blue) and the final sample (grey), with
+    ``frame`` dotted. ``axes``: a (3, S) array of matplotlib axes (default: a new figure);
+    ``label`` prefixes the first column's titles (e.g. the model's name). Returns the axes.
+    """
+    import matplotlib.pyplot as plt
+
+    from .skeleton import dirs_to_joints, draw_pose, get_skeleton
+
+    sk = get_skeleton(model.cfg.skeleton)
+    ts = snapshots["t"]
+    if axes is None:
+        _, axes = plt.subplots(3, len(ts), figsize=(1.75 * len(ts), 5.6), squeeze=False,
+                               gridspec_kw={"height_ratios": [1, 1, 0.8]})
+    if getattr(axes, "shape", None) != (3, len(ts)):
+        raise ValueError(f"axes must be a (3, {len(ts)}) array, got {getattr(axes, 'shape', type(axes))}")
+    wrist = sk.joint_names.index(joint)
+
+    def joints(poses):                                                        # (N, C) -> (N, J, 3)
+        return dirs_to_joints(model.to_directions(poses), sk)
+
+    final = joints(snapshots["sample"][clip])
+    for c, t in enumerate(ts):
+        j_t, j_0 = joints(snapshots["x_t"][c, clip]), joints(snapshots["x0_hat"][c, clip])
+        for r, j in ((0, j_t), (1, j_0)):
+            draw_pose(final[frame], sk, ax=axes[r, c], color="0.82", lw=4)   # the final sample, grey
+            draw_pose(j[frame], sk, ax=axes[r, c])
+        prefix = f"{label}: " if label and c == 0 else ""
+        axes[0, c].set_title(f"{prefix}$x_{{{t}}}$", fontsize=9)
+        axes[1, c].set_title(rf"$\hat x_0$ from $x_{{{t}}}$", fontsize=9)
+        ax = axes[2, c]
+        ax.plot(final[:, wrist, 1], color="0.7", lw=2.5)
+        ax.plot(j_t[:, wrist, 1], color="tab:red", lw=0.8)
+        ax.plot(j_0[:, wrist, 1], color="tab:blue", lw=1.2)
+        ax.axvline(frame, color="0.8", lw=0.6, ls=":")
+        ax.set(ylim=ylim, xlabel="frame")
+        if c:
+            ax.set_yticklabels([])
+    axes[2, 0].set_ylabel(f"{joint.replace('_', ' ')} height")
+    return axes
