@@ -31,7 +31,7 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
 
 # a number: 1,234 or 12 or 0.25, then an optional % or multiplier x / ×; not inside a name (x0, t0,
 # ex04) nor a version (2.14.1) nor an exponent's mantissa (1e-3 holds no decimal point)
-NUMBER = re.compile(r"(?<![\w.])(\d{1,3}(?:,\d{3})+|\d+)(\.\d+)?(?![\d.]\d)(?:\s?(%)|([x×])(?![\w]))?")
+NUMBER = re.compile(r"(?<![\w.])(\d{1,3}(?:,\d{3})+|\d+)(\.\d+)?(?!\d|\.\d)(?:\s?(%)|([x×])(?![\w]))?")
 GENERATED = re.compile(r"<!-- (\w+):start -->.*?<!-- \1:end -->", re.S)
 
 # Numbers that are neither the paper's nor a setting of the package, and are not measured: each
@@ -154,6 +154,16 @@ def test_readme_prose_types_no_measured_number():
     bad = unexplained_numbers(text)
     assert not bad, ("README.md: numbers outside the generated <!-- x:start --> blocks that are "
                      "neither in docs/paper.md nor a setting; let a script write them:\n" + "\n".join(bad))
+
+
+def test_readme_prose_blocks_are_what_the_results_say():
+    # every generated sentence of the README, rendered again from the committed results files
+    from benchmarks import readme_prose
+
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    stale = [name for name in readme_prose.BLOCKS
+             if f"<!-- {name}:start -->\n{readme_prose.render(name)}\n<!-- {name}:end -->" not in text]
+    assert not stale, f"README blocks {stale} differ from the results: run python -m benchmarks.readme_prose"
 
 
 def test_no_course_text_cites_a_file_outside_the_repository():
