@@ -1,4 +1,4 @@
-"""The authors' sampling loop, re-implemented from ``REFERENCE.md`` (not copied), for timing it
+"""The authors' sampling loop, re-implemented from ``docs/paper.md`` (not copied), for timing it
 beside :meth:`DiffGesture.sample` on the same weights.
 
 What the authors' sampler does, and so what :func:`authors_sample` does, step by step:
@@ -23,7 +23,7 @@ What the authors' sampler does, and so what :func:`authors_sample` does, step by
 * the reverse step with their coefficients, ``c0 = 1 / sqrt(alpha_t)``,
   ``c1 = (1 - alpha_t) / sqrt(1 - alphabar_t)``, ``x_{t-1} = c0 (x_t - c1 eps) + sigma_t z`` with
   ``sigma_t^2 = (1 - alphabar_{t-1}) / (1 - alphabar_t) beta_t`` read off the schedule's table
-  (REFERENCE.md gives the formula, not where it is computed; a table is the cheaper choice, so
+  (docs/paper.md gives the formula, not where it is computed; a table is the cheaper choice, so
   the authors' loop is not charged for work it may not do).
 
 It runs under ``torch.no_grad`` like :meth:`DiffGesture.sample`, and draws every random number

@@ -225,7 +225,7 @@ def motion_beats(dirs, mean_change, skeleton: Skeleton | str = "ted_gesture", th
     if d.ndim == 2:
         d = d[None]
     # c[:, t - 1] is the change from frame t-1 to frame t, so frame t = 2..T-2 compares
-    # c[t-2], c[t-1], c[t] (frames 2..32 of a 34-frame clip, as in REFERENCE.md)
+    # c[t-2], c[t-1], c[t] (frames 2..32 of a 34-frame clip, as in docs/paper.md)
     c = (angle_change(d, sk) / np.asarray(mean_change)[None, None, :]).mean(-1)  # (W, T-1)
     prev, mid, nxt = c[:, :-2], c[:, 1:-1], c[:, 2:]
     is_beat = (mid < prev) & (mid < nxt) & ((prev - mid >= thr) | (nxt - mid >= thr))

@@ -215,7 +215,7 @@ def test_mean_dir_wrong_dim_raises():
 
 
 def _motion_beats(dirs: np.ndarray, mean_change: np.ndarray, pairs, threshold: float) -> list:
-    """REFERENCE.md's BC motion beats, written out independently of the package's metrics.
+    """docs/paper.md's BC motion beats, written out independently of the package's metrics.
 
     dirs (W, 34, pose_dim) unit directions. Per frame, the angle between each bone pair; its
     frame-to-frame |change| / pi divided by the pair's mean change, averaged over pairs: c[t] is

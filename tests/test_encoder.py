@@ -9,8 +9,8 @@ from diffgesture_lite import WavEncoder
 from diffgesture_lite.data import AUDIO_LEN, SR
 from diffgesture_lite.encoder import TABLE1_SHAPES
 
-TABLE1 = [(16, 7891), (32, 1313), (64, 217), (32, 34)]  # REFERENCE.md, Table 1 "out shape"
-# REFERENCE.md, Table 1 "op": (in, out, kernel, stride, padding, BatchNorm + LeakyReLU(0.3))
+TABLE1 = [(16, 7891), (32, 1313), (64, 217), (32, 34)]  # docs/paper.md, Table 1 "out shape"
+# docs/paper.md, Table 1 "op": (in, out, kernel, stride, padding, BatchNorm + LeakyReLU(0.3))
 TABLE1_OPS = [(1, 16, 15, 5, 1600, True), (16, 32, 15, 6, 0, True), (32, 64, 15, 6, 0, True),
               (64, 32, 15, 6, 0, False)]
 
@@ -41,7 +41,7 @@ def encoder():
 def test_parameter_count(encoder):
     # conv weights and biases (cin k + 1) cout, plus BatchNorm's weight and bias (2 cout)
     want = sum((cin * k + 1) * cout + 2 * cout * bn for cin, cout, k, _, _, bn in TABLE1_OPS)
-    assert want == 69_728                                                    # REFERENCE.md
+    assert want == 69_728                                                    # docs/paper.md
     assert sum(p.numel() for p in encoder.parameters()) == want
 
 

@@ -29,7 +29,7 @@ def test_paper_model_sizes(name, n_params, dim_input, hidden):
     assert model.denoiser.embed.in_features == dim_input
     assert model.denoiser.pos_embed.shape == (1, 34, hidden)
     assert len(model.denoiser.blocks1) == len(model.denoiser.blocks2) == 4
-    assert model.null_context.shape == (1, 32 + cfg.pose_dim + 1)  # REFERENCE: 1 x (32 + pose_dim + 1)
+    assert model.null_context.shape == (1, 32 + cfg.pose_dim + 1)  # docs/paper.md: 1 x (32 + pose_dim + 1)
 
 
 def test_tiny_size():

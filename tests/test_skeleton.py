@@ -1,4 +1,4 @@
-"""Skeletons (REFERENCE.md "Data layout"), direction vectors <-> joints, and drawing."""
+"""Skeletons (docs/paper.md "Data layout"), direction vectors <-> joints, and drawing."""
 
 import numpy as np
 import pytest
@@ -22,7 +22,7 @@ from diffgesture_lite.skeleton import (
 )
 
 # ----------------------------------------------------------------------------------------------
-# bone tables, written out from REFERENCE.md (not from the package)
+# bone tables, written out from docs/paper.md (not from the package)
 # ----------------------------------------------------------------------------------------------
 
 GESTURE_BONES = [(0, 1, 0.26), (1, 2, 0.18), (2, 3, 0.14), (1, 4, 0.22), (4, 5, 0.36), (5, 6, 0.33),
