@@ -6,27 +6,42 @@ whose body is ``raise NotImplementedError``) and a cell that checks it::
     from diffgesture_lite.course import check
     check("05.1", step_ramp)
 
-A checker runs the answer on several random inputs and seeds and compares what it does with the
-package (or with the package's sampler run on the answer), within float round-off or within a
-few standard errors of a Monte Carlo estimate. ``check`` then
+A checker runs the answer on several inputs and seeds and compares what it does with the package
+(or with the package's sampler run on the answer), within float round-off or within a few
+standard errors of a Monte Carlo estimate. The inputs are chosen so that a plausible small mistake
+moves the result far beyond the tolerance: a schedule with large betas beside the paper's, small
+t as well as large, clip lengths and strides of every kind. ``check`` then
 
 * prints a short confirmation and returns True when the answer is right;
 * raises an AssertionError saying what was expected and what the answer gave when it is wrong;
 * prints "not attempted yet" and returns False, without raising, while the answer still raises
   NotImplementedError (the template), so that the committed notebooks run top to bottom in CI.
 
+An answer must compute what its exercise asks. While it runs, a call of the package's own version
+of it (the exercise's ``refuses``: ``metrics.frechet_distance`` for 06.1, the attention module's
+forward for 03.3, ...) or of any code of this module fails the check: "the exercise asks you to
+compute the Frechet distance yourself, not to call metrics.frechet_distance". The calls are
+watched with ``sys.setprofile`` (see :func:`_watched`), so a name imported before the check
+(``from diffgesture_lite.metrics import frechet_distance``) is caught as well as an attribute; the
+checkers' own references are built inside the checkers, out of an answer's reach.
+
 An error the answer raises itself (a TypeError, say) reaches the student unchanged: it is theirs.
-:data:`EXERCISES` is the registry (id, title, notebook, checker), :func:`list_exercises` lists it.
-Worked solutions are kept outside the notebooks, in ``notebooks/solutions/exNN.py``. Checkers
-draw their random inputs from their own seeded generators and leave torch's global RNG alone.
+:data:`EXERCISES` is the registry (id, title, notebook, what it refuses, checker),
+:func:`list_exercises` lists it. Worked solutions are kept outside the notebooks, in
+``notebooks/solutions/exNN.py``. Checkers draw their random inputs from their own seeded
+generators and leave torch's global RNG alone.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import importlib
+import inspect
 import math
 import numbers
+import sys
+import types
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -44,20 +59,27 @@ NOTEBOOKS = {"01": "01_data_and_skeleton.ipynb", "02": "02_audio_encoder.ipynb",
 
 @dataclass(frozen=True)
 class Exercise:
-    """One exercise: ``id`` "NN.k" (notebook NN, k-th exercise), its title and notebook file."""
+    """One exercise: ``id`` "NN.k" (notebook NN, k-th exercise), its title and notebook file.
+
+    ``asks`` says what the answer must do itself ("compute the bone directions yourself");
+    ``refuses`` names the package's functions (dotted paths, relative to the package unless they
+    start with another top-level module) that do it for you and may not be called by an answer.
+    """
 
     id: str
     title: str
     notebook: str
-    checker: Callable = field(repr=False, compare=False)   # answer -> confirmation; AssertionError if wrong
+    asks: str
+    refuses: tuple[str, ...] = ()
+    checker: Callable = field(default=None, repr=False, compare=False)   # answer -> confirmation
 
 
 EXERCISES: dict[str, Exercise] = {}
 
 
-def _exercise(ex_id: str, title: str):
+def _exercise(ex_id: str, title: str, asks: str, refuses: tuple[str, ...] = ()):
     def register(checker):
-        EXERCISES[ex_id] = Exercise(ex_id, title, NOTEBOOKS[ex_id.split(".")[0]], checker)
+        EXERCISES[ex_id] = Exercise(ex_id, title, NOTEBOOKS[ex_id.split(".")[0]], asks, tuple(refuses), checker)
         return checker
     return register
 
@@ -84,7 +106,7 @@ def check(exercise_id: str, answer) -> bool:
     if not callable(answer):
         raise AssertionError(f"{name}: expected your function, got {type(answer).__name__} {answer!r:.60}")
     try:
-        note = ex.checker(answer)
+        note = ex.checker(_watched(answer, ex))
     except NotImplementedError:
         print(f"{name}: not attempted yet (the template still raises NotImplementedError). "
               "Fill it in and run this cell again.")
@@ -93,6 +115,117 @@ def check(exercise_id: str, answer) -> bool:
         raise AssertionError(f"{name}: {err}") from None
     print(f"{name}: correct. {note}")
     return True
+
+
+# ----------------------------------------------------------------------------------------------
+# the answer computes it itself: calls of the package's version (or of this module) are refused
+# ----------------------------------------------------------------------------------------------
+
+
+def _resolve(path: str):
+    """The object a dotted path names: ``"metrics.frechet_distance"`` in the package, else absolute
+    (``"scipy.stats.spearmanr"``)."""
+    parts = path.split(".")
+    for prefix in (f"{__package__}.", ""):
+        for k in range(len(parts), 0, -1):
+            try:
+                obj = importlib.import_module(prefix + ".".join(parts[:k]))
+            except ImportError:
+                continue
+            for name in parts[k:]:
+                obj = getattr(obj, name)
+            return obj
+    raise ImportError(f"cannot resolve {path!r}")
+
+
+def _code_objects(obj) -> list:
+    """The code objects that run when ``obj`` is called: a function's (its innermost, beneath any
+    decorator), a property's getter, every method a class defines itself."""
+    if isinstance(obj, property):
+        return _code_objects(obj.fget)
+    if isinstance(obj, (staticmethod, classmethod, types.MethodType)):
+        return _code_objects(obj.__func__)
+    if isinstance(obj, type):
+        return [c for v in vars(obj).values() if callable(v) or isinstance(v, (property, staticmethod, classmethod))
+                for c in _code_objects(v)]
+    obj = inspect.unwrap(obj)
+    return [obj.__code__] if hasattr(obj, "__code__") else []
+
+
+@functools.cache
+def _refused(paths: tuple[str, ...]) -> tuple[dict, dict]:
+    """({code object: path}, {id of a builtin: path}) of the functions an exercise refuses."""
+    codes, builtins = {}, {}
+    for path in paths:
+        obj = _resolve(path)
+        found = _code_objects(obj)
+        if found:
+            codes.update(dict.fromkeys(found, path))
+        elif isinstance(obj, types.BuiltinFunctionType):
+            builtins[id(obj)] = path
+        else:
+            raise TypeError(f"{path}: cannot watch calls of a {type(obj).__name__}")
+    return codes, builtins
+
+
+_HANDED_OUT: set = set()     # code of this module that may run while an answer runs
+
+
+def _handed_out(fn):
+    """Mark a checker's callback that runs while the answer runs (a forward hook that counts the
+    answer's denoiser calls): :func:`_watched` lets it through."""
+    _HANDED_OUT.add(fn.__code__)
+    return fn
+
+
+def _watched(answer, ex: Exercise):
+    """``answer``, run so that calling what ``ex`` refuses, or any code of this module, fails.
+
+    A profile function (``sys.setprofile``, installed only while the answer runs and restored
+    afterwards) sees every Python and builtin call made inside it. A refused one is noted and
+    stopped (the profile function raises, which also removes it), and the answer fails with "the
+    exercise asks you to ..., not to call ...", even if it caught that error and went on. The
+    answer's own errors pass through unchanged.
+    """
+    codes, builtins = _refused(ex.refuses)
+
+    def run(*args, **kwargs):
+        called: list[str] = []
+
+        def refusal():
+            return AssertionError(f"the exercise asks you to {ex.asks}, not to call {', '.join(dict.fromkeys(called))}")
+
+        def profile(frame, event, arg):
+            if event == "call":
+                code = frame.f_code
+                if code in codes:
+                    called.append(codes[code])
+                elif code.co_filename == __file__ and code not in _HANDED_OUT:
+                    called.append(f"the checker's own code ({__name__.rsplit('.', 1)[-1]}."
+                                  f"{getattr(code, 'co_qualname', code.co_name)})")
+                else:
+                    return
+            elif event == "c_call" and id(arg) in builtins:
+                called.append(builtins[id(arg)])
+            else:
+                return
+            raise refusal()
+
+        before = sys.getprofile()
+        sys.setprofile(profile)
+        try:
+            out = answer(*args, **kwargs)
+        except BaseException:
+            sys.setprofile(before)
+            if called:
+                raise refusal() from None
+            raise
+        sys.setprofile(before)
+        if called:
+            raise refusal()
+        return out
+
+    return functools.wraps(answer)(run)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -148,6 +281,22 @@ def _pair(got, what: str) -> tuple:
     return tuple(got)
 
 
+def _copy(x):
+    """A copy of a tensor or array argument, so that an answer that changes its input changes only its own."""
+    return x.clone() if isinstance(x, torch.Tensor) else x.copy() if isinstance(x, np.ndarray) else x
+
+
+def _agree(answer, reference, cases: dict, compare=_close, **tol) -> None:
+    """The answer agrees with the reference on every case: ``{what: arguments}``.
+
+    The reference runs first (the answer may not call it), the answer on copies of the arguments;
+    ``compare(got, want, what, **tol)`` is :func:`_close` or :func:`_integer`.
+    """
+    for what, args in cases.items():
+        want = reference(*args)
+        compare(answer(*map(_copy, args)), want, what, **tol)
+
+
 @functools.lru_cache(maxsize=1)
 def _test_talk():
     """One synthetic test talk cut into its 21 windows (~0.1 s; cached, never handed out)."""
@@ -156,32 +305,25 @@ def _test_talk():
     return SyntheticCoSpeech("test", n_talks=1)
 
 
-def _gaussian_eps(schedule, data_std: float):
-    """The exact denoiser of white Gaussian data x0 ~ N(0, data_std^2 I): eps(x_t, t) = E[eps | x_t]."""
-    def eps_fn(x, t):
-        ab = schedule.alpha_bars[t]
-        return (1 - ab).sqrt() * x / (ab * data_std ** 2 + 1 - ab)
-    return eps_fn
-
-
 # ----------------------------------------------------------------------------------------------
 # 01: data and skeleton
 # ----------------------------------------------------------------------------------------------
 
 
-@_exercise("01.1", "Bone directions from joint positions")
+@_exercise("01.1", "Bone directions from joint positions", "compute the bone directions yourself",
+           refuses=("skeleton.joints_to_dirs",))
 def _check_01_1(fn):
     from .skeleton import TED_EXPRESSIVE, TED_GESTURE, joints_to_dirs
 
+    cases = {}
     for k, (sk, lead) in enumerate(((TED_GESTURE, (5,)), (TED_GESTURE, (2, 7)), (TED_EXPRESSIVE, (3,)))):
         joints = torch.randn(*lead, sk.n_joints, 3, generator=torch.Generator().manual_seed(k))
-        got = fn(joints.clone(), sk)
-        _close(got, joints_to_dirs(joints, sk), f"directions of {sk.name} joints of shape {tuple(joints.shape)}",
-               rtol=1e-4, atol=1e-5)
+        cases[f"directions of {sk.name} joints of shape {tuple(joints.shape)}"] = (joints, sk)
+    _agree(fn, joints_to_dirs, cases, rtol=1e-4, atol=1e-5)
     return "Walking the bones (dirs_to_joints) and reading them back (yours) undo each other."
 
 
-@_exercise("01.2", "Mirror a pose, left to right")
+@_exercise("01.2", "Mirror a pose, left to right", "mirror the pose yourself")
 def _check_01_2(fn):
     from .data import make_talk
     from .skeleton import TED_GESTURE, dirs_to_joints, normalize_dirs
@@ -209,7 +351,8 @@ def _check_01_2(fn):
     return "The mirrored skeleton is the original seen in a mirror, and mirroring twice gives it back."
 
 
-@_exercise("01.3", "Cut a talk into training windows")
+@_exercise("01.3", "Cut a talk into training windows", "cut the windows yourself",
+           refuses=("data.SyntheticCoSpeech", "data.make_talk"))
 def _check_01_3(fn):
     from .data import SyntheticCoSpeech
 
@@ -227,19 +370,9 @@ def _check_01_3(fn):
 # 02: the audio encoder
 # ----------------------------------------------------------------------------------------------
 
-_TABLE1_STRIDES = (5, 6, 6, 6)   # every block has kernel 15; only the first pads (1600 in Table 1)
 
-
-def _frames_out(n_samples: int, padding: int) -> int:
-    """Output length of Table 1's four convolutions, measured with torch (one channel)."""
-    x = torch.zeros(1, 1, n_samples)
-    w = torch.zeros(1, 1, 15)
-    for k, s in enumerate(_TABLE1_STRIDES):
-        x = torch.nn.functional.conv1d(x, w, stride=s, padding=padding if k == 0 else 0)
-    return x.shape[-1]
-
-
-@_exercise("02.1", "The encoder's output length for any input length")
+@_exercise("02.1", "The encoder's output length for any input length",
+           "count the frames with the output-length formula yourself", refuses=("encoder.WavEncoder",))
 def _check_02_1(fn):
     from .encoder import WavEncoder
 
@@ -252,7 +385,8 @@ def _check_02_1(fn):
     return "Four floor((L + 2p - k) / s) + 1 give WavEncoder's frame count for any clip length."
 
 
-@_exercise("02.2", "Which samples one feature hears")
+@_exercise("02.2", "Which samples one feature hears", "work the samples out from the kernels and strides yourself",
+           refuses=("encoder.WavEncoder",))
 def _check_02_2(fn):
     from .encoder import WavEncoder
 
@@ -271,17 +405,27 @@ def _check_02_2(fn):
     return "Measured by gradients: 3,025 samples per feature, 1,080 apart, clipped at the clip's ends."
 
 
-@_exercise("02.3", "The padding for another clip length")
+@_exercise("02.3", "The padding for another clip length", "find the padding yourself",
+           refuses=("encoder.WavEncoder",))
 def _check_02_3(fn):
+    strides = (5, 6, 6, 6)      # Table 1: every block has kernel 15; only the first pads (1600)
+
+    def frames_out(n_samples: int, padding: int) -> int:
+        """Output length of Table 1's four convolutions, measured with torch (one channel)."""
+        x, w = torch.zeros(1, 1, n_samples), torch.zeros(1, 1, 15)
+        for k, s in enumerate(strides):
+            x = torch.nn.functional.conv1d(x, w, stride=s, padding=padding if k == 0 else 0)
+        return x.shape[-1]
+
     for n_samples, n_frames in ((AUDIO_LEN, N_POSES), (21760, 34), (16000, 15), (48000, 45)):
         p = fn(n_samples, n_frames)
         what = f"{n_samples:,} samples -> {n_frames} frames"
         if not isinstance(p, numbers.Integral) or isinstance(p, bool) or p < 0:
             raise AssertionError(f"{what}: expected a padding (an integer >= 0), got {p!r:.40}")
-        got = _frames_out(n_samples, int(p))
+        got = frames_out(n_samples, int(p))
         if got != n_frames:
             raise AssertionError(f"{what}: with padding {p} the four convolutions give {got} frames, expected {n_frames}")
-        if p > 0 and _frames_out(n_samples, int(p) - 1) == n_frames:
+        if p > 0 and frames_out(n_samples, int(p) - 1) == n_frames:
             raise AssertionError(f"{what}: padding {p} works, but so does {p - 1}: expected the smallest")
     return (f"Table 1's 36,267 -> 34 needs only {fn(AUDIO_LEN, N_POSES)}; the paper pads by 1,600 "
             "(the last question of the task asks why).")
@@ -292,38 +436,48 @@ def _check_02_3(fn):
 # ----------------------------------------------------------------------------------------------
 
 
-@_exercise("03.1", "Seed poses and the indicator channel")
+@_exercise("03.1", "Seed poses and the indicator channel", "build the seed block yourself",
+           refuses=("model.DiffGesture.seed_channel",))
 def _check_03_1(fn):
-    from .config import preset
     from .model import DiffGesture
 
-    with _seeded(0):
-        model = DiffGesture(preset("tiny_paper"))
-    for k, B in enumerate((1, 3)):
-        seed = torch.randn(B, 4, 27, generator=torch.Generator().manual_seed(k))
-        _close(fn(seed.clone(), N_POSES), model.seed_channel(seed), f"seed channel of {B} clip(s)", rtol=0, atol=0)
-    return "Your block is DiffGesture.seed_channel: poses in the first 4 frames, indicator 1 there, zeros after."
+    cases = {}
+    for k, (B, n_pre, C, N) in enumerate(((1, 4, 27, N_POSES), (3, 4, 27, N_POSES), (2, 2, 126, 20))):
+        seed = torch.randn(B, n_pre, C, generator=torch.Generator().manual_seed(k))
+        cases[f"seed channel of {B} clip(s), {n_pre} seed poses of {C} dims, {N} frames"] = (seed, N)
+
+    def seed_channel(seed, n_poses):                 # DiffGesture.seed_channel for a config of these sizes
+        cfg = types.SimpleNamespace(n_pre_poses=seed.shape[1], pose_dim=seed.shape[2], n_poses=n_poses)
+        return DiffGesture.seed_channel(types.SimpleNamespace(cfg=cfg), seed)
+
+    _agree(fn, seed_channel, cases, rtol=0, atol=0)
+    return "Your block is DiffGesture.seed_channel: poses in the first frames, indicator 1 there, zeros after."
 
 
-@_exercise("03.2", "Sinusoidal features of t")
+@_exercise("03.2", "Sinusoidal features of t", "compute the features yourself",
+           refuses=("denoiser.sinusoidal_features",))
 def _check_03_2(fn):
     from .denoiser import sinusoidal_features
 
     g = torch.Generator().manual_seed(0)
-    for dim, t in ((64, torch.randint(0, 501, (8,), generator=g)), (16, torch.rand(5, generator=g) * 500),
-                   (6, torch.tensor([0, 1, 2, 25, 500]))):
-        _close(fn(t.clone(), dim), sinusoidal_features(t, dim), f"sinusoidal features of width {dim}",
-               rtol=1e-4, atol=1e-4)
+    cases = {f"sinusoidal features of width {dim}": (t, dim)
+             for dim, t in ((64, torch.randint(0, 501, (8,), generator=g)), (16, torch.rand(5, generator=g) * 500),
+                            (6, torch.tensor([0, 1, 2, 25, 500])))}
+    _agree(fn, sinusoidal_features, cases, rtol=1e-4, atol=1e-4)
     return "Your features are denoiser.sinusoidal_features: what the course's time MLP reads."
 
 
-@_exercise("03.3", "Multi-head self-attention by hand")
+@_exercise("03.3", "Multi-head self-attention by hand",
+           "compute attention by hand from attn.qkv and attn.proj",
+           refuses=("timm.models.vision_transformer.Attention.forward",
+                    "torch.nn.functional.scaled_dot_product_attention",
+                    "torch.nn.functional.multi_head_attention_forward"))
 def _check_03_3(fn):
     from timm.models.vision_transformer import Block
 
-    for k, (H, heads, N) in enumerate(((64, 4, N_POSES), (32, 8, 10), (48, 3, N_POSES))):
+    for k, (H, heads, N, bias) in enumerate(((64, 4, N_POSES, True), (32, 8, 10, False), (48, 3, N_POSES, True))):
         with _seeded(k):
-            attn = Block(H, heads, qkv_bias=True).attn.eval()
+            attn = Block(H, heads, qkv_bias=bias).attn.eval()
         x = torch.randn(2, N, H, generator=torch.Generator().manual_seed(k))
         with torch.no_grad():
             want = attn(x)
@@ -337,50 +491,89 @@ def _check_03_3(fn):
 # ----------------------------------------------------------------------------------------------
 
 
-@_exercise("04.1", "alpha_bar from the betas")
+@_exercise("04.1", "alpha_bar from the betas", "compute the cumulative product yourself",
+           refuses=("diffusion.VarianceSchedule",))
 def _check_04_1(fn):
     from .diffusion import VarianceSchedule
 
-    for T, b1, bT in ((500, 1e-4, 0.02), (50, 1e-3, 0.05), (1000, 1e-4, 0.02)):
-        _close(fn(T, b1, bT), VarianceSchedule(T, b1, bT).alpha_bars,
-               f"alphabar_t, t = 0..{T}, for betas {b1:g}..{bT:g}", rtol=1e-5, atol=1e-8)
+    cases = {f"alphabar_t, t = 0..{T}, for betas {b1:g}..{bT:g}": (T, b1, bT)
+             for T, b1, bT in ((500, 1e-4, 0.02), (50, 1e-3, 0.05), (1000, 1e-4, 0.02), (8, 0.05, 0.6))}
+    _agree(fn, lambda T, b1, bT: VarianceSchedule(T, b1, bT).alpha_bars, cases, rtol=1e-5, atol=1e-8)
     return "Your table is VarianceSchedule.alpha_bars, alphabar_0 = 1 included."
 
 
-@_exercise("04.2", "The posterior q(x_{t-1} | x_t, x_0)")
+@_exercise("04.2", "The posterior q(x_{t-1} | x_t, x_0)",
+           "derive the posterior yourself from betas, alphas and alpha_bars",
+           refuses=("diffusion.p_sample", "diffusion.ddpm_sample", "diffusion.VarianceSchedule"))
 def _check_04_2(fn):
     from .diffusion import VarianceSchedule, p_sample
 
-    sch = VarianceSchedule(500)
-    for t in (1, 2, 10, 250, 500):
-        g = torch.Generator().manual_seed(t)
-        x0, x_t = torch.randn(3, N_POSES, 27, generator=g), torch.randn(3, N_POSES, 27, generator=g)
-        # the noise that makes x_t from x0, in float64 from the buffers. An answer that computes
-        # 1 - alphabar_t from the float32 alphabar_t loses 3 digits at small t (the coefficients are
-        # off by up to 1e-3), hence tolerances of 2e-3 relative to the scale of x
-        eps = (x_t.double() - sch.sqrt_alpha_bars[t] * x0.double()) / sch.sqrt_one_minus_alpha_bars[t]
-        mean, var = _pair(fn(x0.clone(), x_t.clone(), t, sch), f"the posterior at t = {t}")
-        scale = float(torch.maximum(x0.abs(), x_t.abs()).max())
-        _close(mean, p_sample(sch, x_t.double(), t, eps, None), f"posterior mean at t = {t} (p_sample's mean for "
-               "the true eps)", rtol=2e-3, atol=2e-3 * scale)
-        v = _tensor(var, f"posterior variance at t = {t}")
-        _close(v, torch.full_like(v, float(sch.sigmas[t]) ** 2), f"posterior variance at t = {t} (sigma_t^2)",
-               rtol=2e-3, atol=1e-9)
+    derived = ("sigmas", "sqrt_alpha_bars", "sqrt_one_minus_alpha_bars")    # what the answer derives
+
+    def schedules(T, b1, bT):
+        """(the whole schedule, the one handed to the answer): the package's betas with every table
+        recomputed in float64, so that no float32 rounding blurs a mistake; the answer's has only
+        betas, alphas and alpha_bars."""
+        full, given = VarianceSchedule(T, b1, bT), VarianceSchedule(T, b1, bT)
+        betas = full.betas.double()                       # float32 linspace, as the package's
+        alphas = 1 - betas
+        alpha_bars = torch.cumprod(alphas, 0)
+        sigmas = torch.zeros_like(betas)
+        sigmas[1:] = ((1 - alpha_bars[:-1]) / (1 - alpha_bars[1:]) * betas[1:]).sqrt()
+        for name, v in dict(betas=betas, alphas=alphas, alpha_bars=alpha_bars, sigmas=sigmas,
+                            sqrt_alpha_bars=alpha_bars.sqrt(), sqrt_one_minus_alpha_bars=(1 - alpha_bars).sqrt()).items():
+            setattr(full, name, v)
+            if name not in derived:
+                setattr(given, name, v.clone())
+        for name in derived:
+            delattr(given, name)
+        return full, given
+
+    # the paper's schedule, and one with large betas: there sqrt(alphabar_t) in place of
+    # sqrt(alphabar_{t-1}) moves the mean by percents, at the paper's by 5e-5 at t = 1 (float64 sees both)
+    for (T, b1, bT), ts in (((500, 1e-4, 0.02), (1, 2, 3, 10, 250, 500)), ((10, 0.05, 0.5), (1, 2, 3, 5, 10))):
+        full, given = schedules(T, b1, bT)
+        for t in ts:
+            g = torch.Generator().manual_seed(t)
+            x0 = torch.randn(3, N_POSES, 27, generator=g, dtype=torch.float64)
+            x_t = torch.randn(3, N_POSES, 27, generator=g, dtype=torch.float64)
+            eps = (x_t - full.sqrt_alpha_bars[t] * x0) / full.sqrt_one_minus_alpha_bars[t]   # x_t = q_sample(x0, eps)
+            want = p_sample(full, x_t, t, eps, None)
+            where = f"at t = {t} of {T} steps (betas {b1:g}..{bT:g})"
+            try:
+                mean, var = _pair(fn(x0.clone(), x_t.clone(), t, given), f"the posterior {where}")
+            except AttributeError as err:
+                hidden = [n for n in derived if f"'{n}'" in str(err)]
+                if not hidden:
+                    raise
+                raise AssertionError(f"{where}: the exercise asks you to derive the posterior from betas, alphas "
+                                     f"and alpha_bars; this check hands you a schedule without {hidden[0]}") from None
+            scale = float(torch.maximum(x0.abs(), x_t.abs()).max())
+            _close(mean, want, f"posterior mean {where} (p_sample's mean for the true eps)", rtol=1e-6,
+                   atol=1e-6 * scale)
+            v = _tensor(var, f"posterior variance {where}")
+            _close(v, torch.full_like(v, float(full.sigmas[t]) ** 2), f"posterior variance {where} (sigma_t^2)",
+                   rtol=1e-6, atol=1e-12)
     return "Mean and variance are p_sample's: the reverse step is this posterior with x0 estimated."
 
 
-@_exercise("04.3", "The exact denoiser of Gaussian data")
+@_exercise("04.3", "The exact denoiser of Gaussian data", "write the denoiser yourself")
 def _check_04_3(fn):
     from .diffusion import VarianceSchedule, ddpm_sample
 
+    def exact(x_t, t, s, schedule):
+        # x_t = a x0 + b eps, x0 ~ N(0, s^2): E[eps | x_t] = Cov(eps, x_t) / Var(x_t) x_t = b / (a^2 s^2 + b^2) x_t
+        ab = schedule.alpha_bars[t].double()
+        return (1 - ab).sqrt() / (ab * s * s + 1 - ab) * x_t.double()
+
+    for sch, ts in ((VarianceSchedule(500), (1, 2, 25, 100, 500)), (VarianceSchedule(10, 0.05, 0.5), (1, 2, 5, 10))):
+        for s in (0.2, 1.0, 3.0):
+            for t in ts:
+                ab = float(sch.alpha_bars[t])
+                x_t = torch.randn(4, N_POSES, 3, generator=torch.Generator().manual_seed(t)) * math.sqrt(ab * s * s + 1 - ab)
+                _close(fn(x_t.clone(), t, s, sch), exact(x_t, t, s, sch),
+                       f"E[eps | x_t] at t = {t} of {sch.num_steps} steps for data std {s}", rtol=1e-4, atol=1e-6)
     sch = VarianceSchedule(500)
-    for s in (0.2, 1.0, 3.0):
-        want_fn = _gaussian_eps(sch, s)
-        for t in (1, 25, 100, 500):
-            ab = float(sch.alpha_bars[t])
-            x_t = torch.randn(4, N_POSES, 3, generator=torch.Generator().manual_seed(t)) * math.sqrt(ab * s * s + 1 - ab)
-            _close(fn(x_t.clone(), t, s, sch), want_fn(x_t, t), f"E[eps | x_t] at t = {t} for data std {s}",
-                   rtol=1e-4, atol=1e-6)
     x = ddpm_sample(lambda x, t: fn(x, t, 0.2, sch), sch, (64, N_POSES, 4), "naive",
                     generator=torch.Generator().manual_seed(0))
     ratio = float(_tensor(x, "DDPM samples").std()) / 0.2
@@ -395,16 +588,18 @@ def _check_04_3(fn):
 # ----------------------------------------------------------------------------------------------
 
 
-@_exercise("05.1", "Thresholding as a smooth ramp")
+@_exercise("05.1", "Thresholding as a smooth ramp", "write the ramp yourself",
+           refuses=("stabilizer._step", "stabilizer.NoiseStrategy", "stabilizer.Thresholding", "stabilizer.Smooth",
+                    "stabilizer.make_strategy"))
 def _check_05_1(fn):
     from .stabilizer import Smooth, Thresholding
 
     for t0 in (1, 10, 25, 100, 500):
+        thr = Thresholding(t0, 500)
         try:
             smooth = Smooth(fn, t0, 500)
         except ValueError as err:
             raise AssertionError(f"Smooth(your_ramp, t0={t0}) refused your ramp: {err}") from None
-        thr = Thresholding(t0, 500)
         bad = np.nonzero(smooth.correlation() != thr.correlation())[0]
         if len(bad):
             t = int(bad[0])
@@ -419,7 +614,8 @@ def _check_05_1(fn):
     return "Smooth(your ramp) is Thresholding bit for bit, noise included, at every t0."
 
 
-@_exercise("05.2", "Property 1 for vectors")
+@_exercise("05.2", "Property 1 for vectors", "draw the shared and the per-frame parts yourself",
+           refuses=("stabilizer.NoiseStrategy.sample", "stabilizer.property1_check"))
 def _check_05_2(fn):
     n, C, K_SE = 20000, 3, 5.0
     for k, s1 in enumerate((0.0, 0.6, 0.95, 1.0)):
@@ -450,7 +646,7 @@ def _check_05_2(fn):
     return "Every frame is N(0, Sigma) whatever sigma_a1, and two frames share sigma_a1^2 Sigma."
 
 
-@_exercise("05.3", "Shared noise and frame differences")
+@_exercise("05.3", "Shared noise and frame differences", "derive the variance yourself")
 def _check_05_3(fn):
     from .stabilizer import Smooth
 
@@ -472,30 +668,37 @@ def _check_05_3(fn):
     return "Var of the k-th difference is C(2k, k) sigma_a2^2: the shared part cancels, so it cannot add jitter."
 
 
-def _chain_diff_var(schedule, t0: int, data_std: float) -> float:
-    """Var of x_0[i+1] - x_0[i] after DDPM-T with thresholding t0 and the exact Gaussian denoiser."""
-    ab, al, be, sg = (getattr(schedule, n).double().tolist() for n in ("alpha_bars", "alphas", "betas", "sigmas"))
-    V = 2.0                                                      # x_T ~ N(0, I): Var(x_T[i+1] - x_T[i])
-    for t in range(schedule.num_steps, 0, -1):
-        a = (1 - be[t] / (ab[t] * data_std ** 2 + 1 - ab[t])) / math.sqrt(al[t])   # x_{t-1} = a x_t + sigma z
-        shared = t <= t0
-        V = a * a * V + (0.0 if t == 1 or shared else 2 * sg[t] ** 2)
-    return V
-
-
-@_exercise("05.4", "Predict the jitter from t0")
+@_exercise("05.4", "Predict the jitter from t0", "predict the variance yourself, by a loop over t",
+           refuses=("diffusion.ddpm_sample", "diffusion.ddim_sample"))
 def _check_05_4(fn):
     from .diffusion import VarianceSchedule, ddpm_sample
     from .stabilizer import Thresholding
 
+    def chain_diff_var(schedule, t0: int, s: float) -> float:
+        """Var of x_0[i+1] - x_0[i] after DDPM-T with thresholding t0 and the exact Gaussian denoiser."""
+        ab, al, be, sg = (getattr(schedule, n).double().tolist() for n in ("alpha_bars", "alphas", "betas", "sigmas"))
+        V = 2.0                                                  # x_T ~ N(0, I): Var(x_T[i+1] - x_T[i])
+        for t in range(schedule.num_steps, 0, -1):
+            a = (1 - be[t] / (ab[t] * s * s + 1 - ab[t])) / math.sqrt(al[t])   # x_{t-1} = a x_t + sigma_t z
+            V = a * a * V + (0.0 if t == 1 or t <= t0 else 2 * sg[t] ** 2)   # shared noise cancels
+        return V
+
+    # answers in float32 agree to 1e-5; sharing from t0 + 1, beta_t for sigma_t^2, x_T's difference
+    # of variance 1 or one step's t off move at least one of these cases by 1e-2 or more
+    for sch, t0s in ((VarianceSchedule(500), (0, 10, 25, 100, 250)), (VarianceSchedule(50, 1e-3, 0.2), (0, 5, 10, 25))):
+        for s in (0.2, 1.0):
+            for t0 in t0s:
+                _close(fn(t0, s, sch), chain_diff_var(sch, t0, s), f"Var of a frame difference of x_0 for t0 = {t0}, "
+                       f"data std {s}, {sch.num_steps} steps", rtol=1e-4, atol=1e-9)
     sch = VarianceSchedule(500)
-    for s in (0.2, 1.0):
-        for t0 in (0, 10, 25, 100, 250):
-            _close(fn(t0, s, sch), _chain_diff_var(sch, t0, s), f"Var of a frame difference of x_0 for t0 = {t0}, "
-                   f"data std {s}", rtol=2e-3, atol=1e-9)
+    ab = sch.alpha_bars
+
+    def exact_eps(x, t):                                         # exercise 04.3's, for data std 0.2
+        return (1 - ab[t]).sqrt() * x / (ab[t] * 0.04 + 1 - ab[t])
+
     measured = {}
     for t0 in (0, 100):
-        x = ddpm_sample(_gaussian_eps(sch, 0.2), sch, (256, N_POSES, 4), Thresholding(t0, 500),
+        x = ddpm_sample(exact_eps, sch, (256, N_POSES, 4), Thresholding(t0, 500),
                         generator=torch.Generator().manual_seed(t0)).double()
         d = x[:, 1::2] - x[:, 0::2]                                # disjoint pairs: independent differences
         v, pred = float(d.var()), float(fn(t0, 0.2, sch))
@@ -513,18 +716,20 @@ def _check_05_4(fn):
 # ----------------------------------------------------------------------------------------------
 
 
-@_exercise("06.1", "FGD between two diagonal Gaussians")
+@_exercise("06.1", "FGD between two diagonal Gaussians", "compute the Frechet distance yourself",
+           refuses=("metrics.frechet_distance", "metrics.fgd"))
 def _check_06_1(fn):
     from .metrics import frechet_distance
 
     rng = np.random.default_rng(0)
+    cases = {}
     for d in (1, 4, 16):
         mu1, mu2 = rng.normal(size=d), rng.normal(size=d)
         v1, v2 = rng.uniform(0.1, 2.0, d), rng.uniform(0.1, 2.0, d)
-        for a, b in (((mu1, v1), (mu2, v2)), ((mu1, v1), (mu1, v1)), ((mu1, v1), (mu1, v2))):
-            want = frechet_distance(a[0], np.diag(a[1]), b[0], np.diag(b[1]))
-            _close(fn(a[0].copy(), a[1].copy(), b[0].copy(), b[1].copy()), want,
-                   f"Frechet distance of two {d}-D diagonal Gaussians", rtol=1e-6, atol=1e-8)
+        for k, (a, b) in enumerate((((mu1, v1), (mu2, v2)), ((mu1, v1), (mu1, v1)), ((mu1, v1), (mu1, v2)))):
+            cases[f"Frechet distance of two {d}-D diagonal Gaussians (pair {k + 1})"] = (*a, *b)
+    _agree(fn, lambda mu1, v1, mu2, v2: frechet_distance(mu1, np.diag(v1), mu2, np.diag(v2)), cases,
+           rtol=1e-6, atol=1e-8)
     return "No matrix square root needed when the covariances are diagonal (they commute)."
 
 
@@ -538,7 +743,8 @@ def _windows_with_a_still_clip():
     return dirs, mean_angle_change(dirs[:-1])
 
 
-@_exercise("06.2", "Beat consistency from beat times")
+@_exercise("06.2", "Beat consistency from beat times", "compute BC from the beat times yourself",
+           refuses=("metrics.beat_consistency",))
 def _check_06_2(fn):
     from .metrics import beat_consistency, motion_beats
 
@@ -562,7 +768,8 @@ def _random_onsets(rng, k: int) -> np.ndarray:
             return o
 
 
-@_exercise("06.3", "A motion that hits the beats")
+@_exercise("06.3", "A motion that hits the beats", "build the motion yourself",
+           refuses=("data.performed_at", "data.performed_by"))
 def _check_06_3(fn):
     from .metrics import beat_consistency, motion_beats
     from .skeleton import TED_GESTURE
@@ -599,21 +806,26 @@ def _check_06_3(fn):
 # ----------------------------------------------------------------------------------------------
 
 
-@_exercise("07.1", "How many noisy steps fall below t0")
+@_exercise("07.1", "How many noisy steps fall below t0", "count the steps yourself",
+           refuses=("sampling.SamplingConfig.noise_steps",))
 def _check_07_1(fn):
     from .sampling import SamplingConfig
 
+    def below(t0, sampler, steps, eta):
+        return sum(1 for t in SamplingConfig(sampler=sampler, ddim_steps=steps, eta=eta).noise_steps(500) if t < t0)
+
+    cases = {}
     for t0, sampler, steps, eta in ((25, "ddim", 50, 1.0), (25, "ddpm", 50, 0.0), (100, "ddim", 50, 1.0),
                                     (10, "ddim", 50, 1.0), (25, "ddim", 50, 0.0), (25, "ddim", 200, 1.0),
                                     (300, "ddim", 7, 0.5)):
-        noisy = SamplingConfig(sampler=sampler, ddim_steps=steps, eta=eta).noise_steps(500)
-        want = sum(1 for t in noisy if t < t0)
         desc = "DDPM-500" if sampler == "ddpm" else f"DDIM-{steps} (eta {eta:g})"
-        _integer(fn(t0, sampler, steps, eta), want, f"{desc}: steps with t < t0 = {t0} that draw noise")
+        cases[f"{desc}: steps with t < t0 = {t0} that draw noise"] = (t0, sampler, steps, eta)
+    _agree(fn, below, cases, compare=_integer)
     return "DDPM-500 shares noise at 23 steps below t0 = 25, DDIM-50 at 2, deterministic DDIM at none."
 
 
-@_exercise("07.2", "Classifier-free guidance in one batched forward")
+@_exercise("07.2", "Classifier-free guidance in one batched forward", "mix the two predictions yourself",
+           refuses=("model.DiffGesture.guided_eps_fn", "model.DiffGesture.sample"))
 def _check_07_2(fn):
     from .checkpoint import load_model
 
@@ -622,9 +834,9 @@ def _check_07_2(fn):
     with torch.no_grad():
         ctx = model.context(model.normalize(b["poses"][:, :4]), b["audio"])   # (3, 34, 60)
     calls = []
-    hook = model.denoiser.register_forward_hook(lambda m, args, out: calls.append(out.shape[0]))
+    hook = model.denoiser.register_forward_hook(_handed_out(lambda m, args, out: calls.append(out.shape[0])))
     try:
-        for t, s in ((500, 1.15), (250, 2.0), (25, 3.0), (1, 0.0), (10, 1.0)):
+        for t, s in ((500, 1.15), (250, 2.0), (25, 3.0), (1, 0.0), (10, 1.0), (100, 0.5)):
             x = torch.randn(3, N_POSES, 27, generator=torch.Generator().manual_seed(t))
             with torch.no_grad():
                 want = model.guided_eps_fn(ctx, s)(x, t)
@@ -642,12 +854,16 @@ def _check_07_2(fn):
     return "Your guidance is DiffGesture.guided_eps_fn, with one forward per step."
 
 
-@_exercise("07.3", "One DDIM step")
+@_exercise("07.3", "One DDIM step", "write the step yourself", refuses=("diffusion.ddim_sample",))
 def _check_07_3(fn):
     from .diffusion import VarianceSchedule, ddim_sample, ddim_timesteps
 
     sch = VarianceSchedule(500)
-    eps_fn, ab = _gaussian_eps(sch, 0.5), sch.alpha_bars
+    ab = sch.alpha_bars
+
+    def eps_fn(x, t):                                                   # any denoiser will do
+        return torch.tanh(x) * (1 - ab[t]).sqrt() + 0.1 * x
+
     shape = (4, N_POSES, 5)
     for seed, (steps, eta) in enumerate(((10, 0.0), (50, 1.0), (25, 0.5))):
         x = torch.randn(shape, generator=torch.Generator().manual_seed(seed))
@@ -670,20 +886,25 @@ def _check_07_3(fn):
 # ----------------------------------------------------------------------------------------------
 
 
-@_exercise("08.1", "The context width of each Table 2 setting")
+@_exercise("08.1", "The context width of each Table 2 setting", "add up the widths yourself",
+           refuses=("config.ModelConfig.context_dim",))
 def _check_08_1(fn):
     from .config import ModelConfig, context_flags
 
-    for code in ("000", "001", "010", "100", "011", "101", "110", "111"):
-        for sk, pose_dim, text_dim, speaker_dim in (("ted_gesture", 27, 32, 16), ("ted_expressive", 126, 8, 4)):
-            cfg = ModelConfig(skeleton=sk, pose_dim=pose_dim, text_dim=text_dim, speaker_dim=speaker_dim,
-                              **context_flags(code))
-            _integer(fn(code, pose_dim, 32, text_dim, speaker_dim), cfg.context_dim,
-                     f"context width of {code} (pose {pose_dim}, text {text_dim}, speaker {speaker_dim})")
+    def width(code, pose_dim, audio_dim, text_dim, speaker_dim):
+        skeleton = {27: "ted_gesture", 126: "ted_expressive"}[pose_dim]
+        return ModelConfig(skeleton=skeleton, pose_dim=pose_dim, audio_dim=audio_dim, text_dim=text_dim,
+                           speaker_dim=speaker_dim, **context_flags(code)).context_dim
+
+    cases = {f"context width of {code} (pose {p}, audio {a}, text {t}, speaker {s})": (code, p, a, t, s)
+             for code in ("000", "001", "010", "100", "011", "101", "110", "111")
+             for p, a, t, s in ((27, 32, 32, 16), (126, 32, 8, 4))}   # audio: always Table 1's 32
+    _agree(fn, width, cases, compare=_integer)
     return "Seed poses and the indicator are always there; each modality adds its own width."
 
 
-@_exercise("08.2", "Spearman's rank correlation")
+@_exercise("08.2", "Spearman's rank correlation", "rank the lists and correlate the ranks yourself",
+           refuses=("scipy.stats.spearmanr", "scipy.stats.rankdata"))
 def _check_08_2(fn):
     from scipy.stats import spearmanr
 
@@ -696,36 +917,33 @@ def _check_08_2(fn):
              "12 random pairs": (rng.normal(size=12), rng.normal(size=12)),
              "15 integers with ties": (rng.integers(0, 5, 15).astype(float), rng.integers(0, 4, 15).astype(float)),
              "a reversed order": (np.arange(6.0), np.arange(6.0)[::-1] ** 2)}
-    for what, (a, b) in cases.items():
-        a, b = np.asarray(a, float), np.asarray(b, float)
-        _close(fn(a.copy(), b.copy()), spearmanr(a, b).statistic, f"Spearman's rho for {what}", rtol=1e-9, atol=1e-12)
+    cases = {f"Spearman's rho for {what}": (np.asarray(a, float), np.asarray(b, float)) for what, (a, b) in cases.items()}
+    _agree(fn, lambda a, b: spearmanr(a, b).statistic, cases, rtol=1e-9, atol=1e-12)
     return "Your rho is scipy's, ties (average ranks) included."
 
 
-def _indicator_losses(model, batch, t: int, generator) -> tuple[float, float]:
-    from .diffusion import q_sample
-
-    n_pre, C = model.cfg.n_pre_poses, model.cfg.pose_dim
-    with torch.no_grad():
-        x0 = model.normalize(batch["poses"])
-        eps = torch.randn(x0.shape, generator=generator)
-        tt = torch.full((len(x0),), t)
-        x_t = q_sample(model.schedule, x0, tt, eps)
-        ctx = model.context(x0[:, :n_pre], batch["audio"])
-        off = ctx.clone()
-        off[..., C] = 0.0                                     # the indicator channel
-        return tuple(float(((model.eps(x_t, tt, c) - eps) ** 2).mean()) for c in (ctx, off))
-
-
-@_exercise("08.3", "Ablate the indicator channel")
+@_exercise("08.3", "Ablate the indicator channel", "compute the two losses yourself")
 def _check_08_3(fn):
     from .checkpoint import load_model
+    from .diffusion import q_sample
+
+    def losses(model, batch, t: int, generator) -> tuple[float, float]:
+        n_pre, C = model.cfg.n_pre_poses, model.cfg.pose_dim
+        with torch.no_grad():
+            x0 = model.normalize(batch["poses"])
+            eps = torch.randn(x0.shape, generator=generator)
+            tt = torch.full((len(x0),), t)
+            x_t = q_sample(model.schedule, x0, tt, eps)
+            ctx = model.context(x0[:, :n_pre], batch["audio"])
+            off = ctx.clone()
+            off[..., C] = 0.0                                     # the indicator channel
+            return tuple(float(((model.eps(x_t, tt, c) - eps) ** 2).mean()) for c in (ctx, off))
 
     model, ds = load_model(), _test_talk()
     batch = ds.batch(torch.arange(len(ds)))
     effect = {}
     for t in (10, 100):
-        want = _indicator_losses(model, batch, t, torch.Generator().manual_seed(t))
+        want = losses(model, batch, t, torch.Generator().manual_seed(t))
         got = _pair(fn(model, {k: v.clone() for k, v in batch.items()}, t, torch.Generator().manual_seed(t)),
                     f"losses at t = {t}")
         _close(torch.tensor([float(g) for g in got]), torch.tensor(want),
