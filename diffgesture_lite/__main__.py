@@ -2,20 +2,35 @@
 
 Commands: ``demo``, ``generate``, ``train``, ``train-ae``, ``evaluate``, ``site`` (the course
 site) and ``explore`` (the sampling explorer app). A user's mistake (a
-missing or unreadable file, a bad value) ends with exit status 2 and one line on stderr saying
-what was wrong; anything else is a bug and shows its traceback. The choices of every option come
-from the package's registries (strategies, ramps, samplers, presets, backbones, skeletons), the
-sampling defaults from :class:`~diffgesture_lite.sampling.SamplingConfig`. Warnings of the
-libraries underneath (librosa, audioread, ...) are not shown; the package's own are.
+missing or unreadable file, a bad value, an output path that cannot be written) ends with exit
+status 2 and one line on stderr saying what was wrong; anything else is a bug and shows its
+traceback. The choices of every option come from the package's registries (strategies, ramps,
+samplers, presets, backbones, skeletons), the sampling defaults and ranges from
+:class:`~diffgesture_lite.sampling.SamplingConfig` (``sampling.RANGES``). Warnings of the
+libraries underneath (librosa, audioread, ...) are not shown under either entry point; the
+package's own are.
+
+Outputs (:func:`~diffgesture_lite.checkpoint.check_output_file`, :func:`~diffgesture_lite.checkpoint.staged`):
+every output path is checked before any work (a folder that can be written, not a folder where a
+file is meant, nothing replaced without ``--overwrite``); each file is written under a temporary
+name beside it and renamed to exactly the path checked and printed, so it is there whole or not
+at all, and a file that appeared there meanwhile (another run) is kept unless ``--overwrite``.
+The outputs that ``demo`` and ``evaluate`` write when given no path (``outputs/demo.*``, the
+package's ``results/eval_tiny.json``) are theirs to refresh. A result that is not finite is never
+written.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
+import math
+import shutil
 import sys
 import time
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
 
 __all__ = ["main", "UsageError"]
@@ -34,16 +49,78 @@ def _user_input(what: str, fn, *args, **kwargs):
         raise UsageError(f"{what}: {e}" if what else str(e)) from None
 
 
-def _positive(kind):
+def _positive(kind, most=None):
+    """An argparse type: a positive finite ``kind``, at most ``most`` if given."""
     def parse(s):
         try:
             v = kind(s)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a {kind.__name__}, got {s!r}") from None
-        if not 0 < v < float("inf"):
-            raise argparse.ArgumentTypeError(f"expected a positive finite number, got {s}")
+        if not 0 < v < float("inf") or (most is not None and v > most):
+            bound = f"number in (0, {most:g}]" if most is not None else "positive finite number"
+            raise argparse.ArgumentTypeError(f"expected a {bound}, got {s}")
         return v
     return parse
+
+
+def _seed(s):
+    """An argparse type: a seed within ``sampling.RANGES["seed"]``."""
+    from .sampling import check_seed
+
+    try:
+        return check_seed(int(s))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e) if s.lstrip("+-").isdigit() else f"expected an integer, got {s!r}") \
+            from None
+
+
+# ----------------------------------------------------------------------------------------------
+# outputs: checked before the work, written whole to exactly the path printed
+# ----------------------------------------------------------------------------------------------
+
+
+def _out_file(path, overwrite: bool) -> Path:
+    """``path`` if a file can be written there (see checkpoint.check_output_file), else a UsageError."""
+    from .checkpoint import check_output_file
+
+    return _user_input("", check_output_file, path, overwrite=overwrite, flag="--overwrite")
+
+
+@contextmanager
+def _writing(paths, overwrite: bool):
+    """checkpoint.staged: temporary paths, renamed to ``paths`` at the end. A file that appeared
+    meanwhile, or a disk that fails (full, gone read-only), is the user's to fix: a UsageError."""
+    from .checkpoint import staged
+
+    try:
+        with staged(paths, overwrite=overwrite) as tmp:
+            yield tmp
+    except FileExistsError as e:
+        raise UsageError(str(e)) from None
+    except OSError as e:
+        raise UsageError(f"cannot write {', '.join(map(str, paths))}: {e.strerror or e}") from None
+
+
+def _finite(x, what: str):
+    """``x`` if every value is finite; else a RuntimeError (a bug: the settings are in range and
+    the weights finite, so nothing the user gave can make it), and nothing is written."""
+    import numpy as np
+
+    if not np.isfinite(np.asarray(x, dtype=float)).all():
+        raise RuntimeError(f"{what} is not finite (NaN or infinite values); nothing was written")
+    return x
+
+
+def _save_npz(path: Path, dirs, skeleton) -> None:
+    """dirs (T, C), their joints (T, J, 3) and the frame rate, into exactly ``path`` (through an
+    open file, so numpy adds no ``.npz``)."""
+    import numpy as np
+
+    from .clip import FPS
+    from .skeleton import dirs_to_joints
+
+    with open(path, "wb") as f:
+        np.savez(f, dirs=dirs, joints=dirs_to_joints(dirs, skeleton), fps=FPS)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -51,10 +128,14 @@ def _positive(kind):
 # ----------------------------------------------------------------------------------------------
 
 
+# what train writes into --out, all checked before the run
+_TRAIN_FILES = ("model.safetensors", "model.json", "train_state.safetensors", "train_state.json", "history.json")
+
+
 def cmd_train(args) -> dict:
     import torch
 
-    from .checkpoint import load_training_state, save_model, save_training_state
+    from .checkpoint import CheckpointError, load_training_state, save_model, save_training_state
     from .config import context_flags, preset
     from .data import SyntheticCoSpeech
     from .distributed import init_distributed
@@ -65,8 +146,13 @@ def cmd_train(args) -> dict:
     if args.resume is not None and Path(args.resume).resolve() == out.resolve():
         raise UsageError(f"--out {out} is the checkpoint --resume continues from; a resumed run writes a new folder "
                          "and never overwrites the one it was given")
-    if ((out / "model.safetensors").exists() or (out / "train_state.json").exists()) and not args.overwrite:
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file; give the checkpoint folder to write")
+    files = [out / n for n in _TRAIN_FILES]
+    if any(f.exists() for f in files) and not args.overwrite:
         raise UsageError(f"{out} already holds a checkpoint; pass --overwrite to replace it")
+    for f in files:   # writable, no folder in the way: checked now, not after the run
+        _out_file(f, overwrite=True)
     state = None if args.resume is None else _user_input("--resume", load_training_state, args.resume)
     flags = _user_input("--context", context_flags, args.context)
     cfg = preset(args.preset, backbone=args.backbone, **flags)
@@ -99,10 +185,18 @@ def cmd_train(args) -> dict:
             "train_settings": settings, "train_talks": len(tr.talks), "train_voice": args.voice, "torch": torch.__version__,
             "threads": torch.get_num_threads(), "steps_planned": steps, "processes": world,
             "accumulate": args.accumulate, "device": device.type, "amp": args.amp, "resumed_from": args.resume}
-    save_model(model, out, mean_dir=tr.mean_dir, info=info, overwrite=args.overwrite)
-    save_training_state(hist["state"], out, overwrite=args.overwrite)
-    (out / "history.json").write_text(json.dumps({k: hist[k] for k in ("val_step", "val_loss")} | {
-        "loss_every_50": [sum(hist["loss"][i:i + 50]) / len(hist["loss"][i:i + 50]) for i in range(0, len(hist["loss"]), 50)]}))
+    if not math.isfinite(info["final_val_loss"]):
+        raise UsageError(f"the run diverged (validation loss {info['final_val_loss']}); nothing was written: "
+                         "try a smaller --lr")
+    history = {k: hist[k] for k in ("val_step", "val_loss")} | {
+        "loss_every_50": [sum(hist["loss"][i:i + 50]) / len(hist["loss"][i:i + 50]) for i in range(0, len(hist["loss"]), 50)]}
+    try:
+        save_model(model, out, mean_dir=tr.mean_dir, info=info, overwrite=args.overwrite)
+        save_training_state(hist["state"], out, overwrite=args.overwrite)
+    except CheckpointError as e:   # the folder changed while the run ran (checked before it)
+        raise UsageError(str(e)) from None
+    with _writing([out / "history.json"], args.overwrite) as (tmp,):
+        tmp.write_text(json.dumps(history))
     print(f"trained {info['steps']} steps in {info['seconds']} s, val loss {info['final_val_loss']:.4f}; wrote {out}")
     return info
 
@@ -112,8 +206,9 @@ def cmd_train_ae(args) -> dict:
     from .metrics import save_feature_extractor, train_pose_autoencoder
 
     out = Path(args.out)
-    if out.with_suffix(".safetensors").exists() and not args.overwrite:
-        raise UsageError(f"{out.with_suffix('.safetensors')} exists; pass --overwrite to replace it")
+    files = [out.with_suffix(".safetensors"), out.with_suffix(".json")]   # what save_feature_extractor writes
+    for f in files:
+        _out_file(f, args.overwrite)
     tr = SyntheticCoSpeech("train", args.skeleton, seed=args.data_seed)
     te = SyntheticCoSpeech("test", args.skeleton, seed=args.data_seed)
     ae, losses = train_pose_autoencoder(tr.poses, steps=args.steps, seed=args.seed, progress=not args.quiet)
@@ -122,8 +217,11 @@ def cmd_train_ae(args) -> dict:
         test_mse = float(torch.nn.functional.mse_loss(ae(te.poses), te.poses))
     info = {"steps": args.steps, "seed": args.seed, "train_mse_last100": sum(losses[-100:]) / 100,
             "test_mse": test_mse, "test_pose_var": float(te.poses.var())}
-    save_feature_extractor(ae, out, info)
-    print(f"pose auto-encoder: test MSE {test_mse:.5f} (pose variance {info['test_pose_var']:.5f}); wrote {out}.*")
+    _finite([info["train_mse_last100"], test_mse], "the auto-encoder's loss")
+    with _writing(files, args.overwrite) as (tmp_weights, _):
+        save_feature_extractor(ae, tmp_weights.parent / out.name, info)   # the same two names, staged
+    print(f"pose auto-encoder: test MSE {test_mse:.5f} (pose variance {info['test_pose_var']:.5f}); "
+          f"wrote {files[0]} and {files[1]}")
     return info
 
 
@@ -141,11 +239,14 @@ def _load(model_dir):
         raise UsageError(str(e)) from None
 
 
-def _sampling(args, model):
-    """The SamplingConfig of the command line's options, validated for ``model``."""
+def _sampling(args, model=None):
+    """The SamplingConfig of the command line's options: checked against its ranges alone, or
+    with ``model`` resolved and validated for it."""
     from .sampling import SamplingConfig
 
     kw = {k: getattr(args, k) for k in SamplingConfig.field_names()}
+    if model is None:
+        return _user_input("", SamplingConfig.build, **kw)
     return _user_input("", model.resolve_sampling, **kw)
 
 
@@ -166,47 +267,48 @@ def _generate(model, audio, sampling, windows: str = "sequential"):
     poses = generate_long(model, audio, sampling=sampling, windows=windows)  # (T, C) model space
     seconds = time.perf_counter() - t
     dirs = normalize_dirs(poses + model.mean_dir, model.cfg.skeleton).numpy()
-    return dirs, seconds
+    return _finite(dirs, "the generated motion"), seconds
 
 
 def cmd_generate(args) -> dict:
-    import numpy as np
-
     from .clip import FPS
     from .longseq import generate_windows, load_audio
     from .metrics import audio_beats
-    from .skeleton import dirs_to_joints
 
     out = Path(args.out)
     if out.suffix.lower() not in (".gif", ".npz"):
         raise UsageError(f"--out must end in .gif or .npz, got {out.name!r}")
-    if out.exists() and not args.overwrite:
-        raise UsageError(f"{out} exists; pass --overwrite to replace it")
+    _out_file(out, args.overwrite)
+    _sampling(args)                                   # the values' ranges, before any file is read
     audio = _user_input("--audio", load_audio, args.audio)
     model = _load(args.model)
     sampling = _sampling(args, model)
     windows = args.windows or generate_windows(sampling.sampler)
     dirs, seconds = _generate(model, audio, sampling, windows)
     sk = model.cfg.skeleton
-    if out.suffix.lower() == ".npz":
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(out, dirs=dirs, joints=dirs_to_joints(dirs, sk), fps=FPS)
-    else:
-        _render(out, audio, [dirs], ["generated"], audio_beats(audio)[0], sk)
+    with _writing([out], args.overwrite) as (tmp,):
+        if out.suffix.lower() == ".npz":
+            _save_npz(tmp, dirs, sk)
+        else:
+            _render(tmp, audio, [dirs], ["generated"], audio_beats(audio)[0], sk)
     print(f"generated {len(dirs)} frames ({len(dirs) / FPS:.1f} s) in {seconds:.1f} s; wrote {out}")
     return {"out": str(out)}
 
 
 def cmd_demo(args) -> dict:
-    import numpy as np
-
     from .clip import FPS, SR
     from .data import make_talk
     from .metrics import audio_beats, beat_consistency, jitter, train_mean_change
-    from .skeleton import dirs_to_joints
 
     t_all = time.perf_counter()
-    out = Path(args.out_dir)
+    out = Path(args.out_dir or "outputs")
+    overwrite = args.overwrite or args.out_dir is None     # the default folder is demo's own to refresh
+    files = [out / "demo.gif", out / "demo.npz", out / "demo.json"]
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out-dir {out} is a file; give a folder")
+    for f in files:
+        _out_file(f, overwrite)
+    _sampling(args)
     model = _load(args.model)
     sampling = _sampling(args, model)
     sk = model.cfg.skeleton
@@ -223,51 +325,76 @@ def cmd_demo(args) -> dict:
         "jitter": {"generated": jitter(dirs, sk), "ground_truth": jitter(talk.dirs[:T], sk)},
         "timings_s": {"generation": round(seconds, 2)},
     }
-    out.mkdir(parents=True, exist_ok=True)
-    np.savez(out / "demo.npz", dirs=dirs, joints=dirs_to_joints(dirs, sk), fps=FPS)
-    t = time.perf_counter()
-    gif = _render(out / "demo.gif", audio, [dirs, talk.dirs[:T]], ["DiffGesture (tiny)", "ground truth"], onsets, sk)
-    report["timings_s"]["gif"] = round(time.perf_counter() - t, 2)
-    report["timings_s"]["total"] = round(time.perf_counter() - t_all, 2)
-    (out / "demo.json").write_text(json.dumps(report, indent=2))
+    with _writing(files, overwrite) as (gif, npz, js):
+        _save_npz(npz, dirs, sk)
+        t = time.perf_counter()
+        _render(gif, audio, [dirs, talk.dirs[:T]], ["DiffGesture (tiny)", "ground truth"], onsets, sk)
+        report["timings_s"]["gif"] = round(time.perf_counter() - t, 2)
+        report["timings_s"]["total"] = round(time.perf_counter() - t_all, 2)
+        js.write_text(json.dumps(report, indent=2))
     print(f"BC {report['BC']['generated']:.3f} (ground truth {report['BC']['ground_truth']:.3f}); wrote:")
-    for f in (gif, out / "demo.npz", out / "demo.json"):
+    for f in files:
         print(f"  {f}")
     return report
 
 
+# evaluate.write_between_markers's markers for the results table
+_RESULTS_MARKERS = ("<!-- results:start -->", "<!-- results:end -->")
+
+
 def cmd_evaluate(args) -> dict:
     from .evaluate import evaluate, results_table, save_result, write_between_markers
+    from .resources import results_path
 
+    out = Path(args.out) if args.out is not None else results_path("eval_tiny.json")
+    overwrite = args.overwrite or args.out is None     # the package's own result is evaluate's to refresh
+    _out_file(out, overwrite)
+    if args.readme:
+        readme = Path(args.readme)
+        if not readme.is_file():
+            raise UsageError(f"--readme: no file at {args.readme}")
+        _out_file(readme, overwrite=True)           # updated in place: it must be writable
+        text = _user_input("--readme", readme.read_text)
+        if not all(m in text for m in _RESULTS_MARKERS):
+            raise UsageError(f"--readme: {readme} has no {_RESULTS_MARKERS[0]} ... {_RESULTS_MARKERS[1]} markers")
+    _sampling(args)
     model = _load(args.model)
-    if args.readme and not Path(args.readme).is_file():
-        raise UsageError(f"--readme: no file at {args.readme}")
     res = evaluate(model, sampling=_sampling(args, model))
-    save_result(res, args.out)
+    _finite([v for row in res["rows"].values() for v in row.values() if isinstance(v, (int, float))],
+            "a metric of the evaluation")
+    with _writing([out], overwrite) as (tmp,):
+        save_result(res, tmp)
     table = results_table(res)
     print(table)
+    print(f"wrote {out}")
     if args.readme:
-        _user_input("--readme", write_between_markers, args.readme, "results", table)
+        with _writing([readme], overwrite=True) as (tmp,):   # the README changes whole or not at all
+            shutil.copy(readme, tmp)                               # its permissions too
+            write_between_markers(tmp, "results", table)
         print(f"updated the results table in {args.readme}")
     return res
 
 
 def _add_sampling(p):
     """The SamplingConfig's fields as options, with its defaults and its registries' choices."""
-    from .sampling import RAMPS, SAMPLERS, STRATEGIES, SamplingConfig
+    from .sampling import RAMPS, RANGES, SAMPLERS, STRATEGIES, SamplingConfig
 
     d = SamplingConfig()
+    r = {k: "..".join(f"{b:g}" if isinstance(b, float) else str(b) for b in v) for k, v in RANGES.items()}
     p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped tiny model)")
     p.add_argument("--strategy", default=d.strategy, choices=STRATEGIES,
                    help=f"stabilizer noise strategy (default {d.strategy})")
     p.add_argument("--ramp", default=d.ramp, choices=sorted(RAMPS), help=f"smooth-sampling ramp (default {d.ramp})")
-    p.add_argument("--t0", type=int, default=d.t0, help="stabilizer threshold step (default: 25, or T if smaller)")
+    p.add_argument("--t0", type=int, default=d.t0,
+                   help=f"stabilizer threshold step, {r['t0']} (default: 25, or T if smaller)")
     p.add_argument("--guidance", type=float, default=d.guidance,
-                   help="classifier-free guidance scale (default: the model's, 1.15)")
+                   help=f"classifier-free guidance scale, {r['guidance']} (default: the model's, 1.15)")
     p.add_argument("--sampler", default=d.sampler, choices=SAMPLERS, help=f"default {d.sampler} (all T steps)")
-    p.add_argument("--ddim-steps", type=int, default=d.ddim_steps, help=f"DDIM steps (default {d.ddim_steps})")
-    p.add_argument("--eta", type=float, default=d.eta, help=f"DDIM eta, 0 deterministic (default {d.eta:g})")
-    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--ddim-steps", type=int, default=d.ddim_steps,
+                   help=f"DDIM steps, {r['ddim_steps']} (default {d.ddim_steps})")
+    p.add_argument("--eta", type=float, default=d.eta,
+                   help=f"DDIM eta, {r['eta']}: 0 deterministic, 1 DDPM's noise (default {d.eta:g})")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"sampling seed, 0..2**63-1 (default {d.seed})")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -278,6 +405,7 @@ def _add_sampling(p):
 def cmd_site(args) -> dict:
     from .site import SiteError, build_site
 
+    _out_file(Path(args.out) / "index.html", overwrite=True)   # a folder that can be written, before the build
     try:
         info = build_site(args.out, notebooks=args.notebooks, root=args.root, jobs=args.jobs)
     except SiteError as e:
@@ -311,7 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .config import BACKBONES, PRESETS
     from .data import VOICES
     from .longseq import WINDOW_MODES
-    from .resources import asset_path, results_path
+    from .resources import asset_path
     from .skeleton import SKELETONS
     from .train import AMP_MODES, RECIPES
 
@@ -319,9 +447,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     d = sub.add_parser("demo", help="sample gestures for a synthetic test talk and write outputs/demo.*")
-    d.add_argument("--out-dir", default="outputs")
+    d.add_argument("--out-dir", default=None,
+                   help="folder for demo.gif, demo.npz and demo.json (default: outputs, refreshed each run)")
+    d.add_argument("--overwrite", action="store_true", help="replace demo.* in the --out-dir given")
     d.add_argument("--talk", type=int, default=0, help="index of the synthetic test talk")
-    d.add_argument("--seconds", type=_positive(float), default=8.0, help="length of the talk")
+    d.add_argument("--seconds", type=_positive(float, 600), default=8.0, help="length of the talk, up to 600 s")
     _add_sampling(d)
     d.set_defaults(func=cmd_demo)
 
@@ -337,8 +467,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=cmd_generate)
 
     e = sub.add_parser("evaluate", help="FGD / BC / Diversity / jitter on the synthetic test split")
-    e.add_argument("--out", default=str(results_path("eval_tiny.json")),
-                   help="result JSON (default: the package's results/eval_tiny.json)")
+    e.add_argument("--out", default=None,
+                   help="result JSON (default: the package's results/eval_tiny.json, refreshed each run)")
+    e.add_argument("--overwrite", action="store_true", help="replace the --out given")
     e.add_argument("--readme", default=None, help="README to update between <!-- results --> markers")
     _add_sampling(e)
     e.set_defaults(func=cmd_evaluate)
@@ -347,11 +478,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
     t.add_argument("--recipe", default=None, choices=sorted(RECIPES),
                    help="training recipe (default: course for the tiny preset, paper otherwise)")
-    t.add_argument("--talks", type=_positive(int), default=None, help="training talks (default: the split's 48)")
+    t.add_argument("--talks", type=_positive(int, 1000), default=None,
+                   help="training talks, up to 1000 (default: the split's 48)")
     t.add_argument("--ema-decay", type=float, default=None,
                    help="average the weights for sampling with this decay (default: the recipe's, 0 = off)")
-    t.add_argument("--lr", type=_positive(float), default=5e-4,
-                   help="Adam's peak learning rate (default 5e-4, the authors'); the recipe's warm-up and decay scale it")
+    t.add_argument("--lr", type=_positive(float, 1.0), default=5e-4,
+                   help="Adam's peak learning rate, up to 1 (default 5e-4, the authors'); the recipe's warm-up and "
+                        "decay scale it")
     t.add_argument("--voice", default="plain", choices=VOICES,
                    help="training talks' voice: plain (the test split's) or varied (a voice drawn per talk)")
     t.add_argument("--out", required=True, help="checkpoint folder to write")
@@ -362,8 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", default=None, metavar="DIR",
                    help="continue the run whose checkpoint is in DIR (the same options; --out must be new)")
     t.add_argument("--minutes", type=_positive(float), default=None, help="time budget (stops early)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--data-seed", type=int, default=0)
+    t.add_argument("--seed", type=_seed, default=0)
+    t.add_argument("--data-seed", type=_seed, default=0)
     t.add_argument("--batch-size", type=_positive(int), default=32,
                    help="the global batch, over all processes (torchrun) and --accumulate shards")
     t.add_argument("--accumulate", type=_positive(int), default=1,
@@ -381,11 +514,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     a = sub.add_parser("train-ae", help="train the FGD pose auto-encoder")
     a.add_argument("--out", default=str(asset_path("pose_ae")),
-                   help="path stem of .safetensors / .json (default: the package's assets/pose_ae)")
+                   help="path stem: writes STEM.safetensors and STEM.json (default: the package's assets/pose_ae)")
     a.add_argument("--skeleton", default="ted_gesture", choices=sorted(SKELETONS))
     a.add_argument("--steps", type=_positive(int), default=3000, help="training steps")
-    a.add_argument("--seed", type=int, default=0)
-    a.add_argument("--data-seed", type=int, default=0)
+    a.add_argument("--seed", type=_seed, default=0)
+    a.add_argument("--data-seed", type=_seed, default=0)
     a.add_argument("--overwrite", action="store_true")
     a.add_argument("--quiet", action="store_true")
     a.set_defaults(func=cmd_train_ae)
@@ -394,13 +527,13 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--out", default="site", help="output folder (default: site)")
     w.add_argument("--notebooks", nargs="+", default=None, metavar="NN",
                    help="build only these notebooks, by number or name (default: all)")
-    w.add_argument("--jobs", type=_positive(int), default=None, help="notebooks run at once (default: 2)")
+    w.add_argument("--jobs", type=_positive(int, 64), default=None, help="notebooks run at once (default: 2)")
     w.add_argument("--root", default=None, help="repository checkout (default: this package's)")
     w.set_defaults(func=cmd_site)
 
     x = sub.add_parser("explore", help="serve the sampling explorer as a page on this machine (Voila)")
     x.add_argument("--ip", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
-    x.add_argument("--port", type=_positive(int), default=8866)
+    x.add_argument("--port", type=_positive(int, 65535), default=8866)
     x.add_argument("--open", action="store_true", help="open the page in a browser")
     x.set_defaults(func=cmd_explore)
     return p
@@ -411,14 +544,20 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     with warnings.catch_warnings():
         # third-party warnings (librosa's PySoundFile / audioread notes, ...) are not the user's
-        # business; the package's own warnings still show
+        # business; the package's own warnings still show. The filter is by category and module
+        # name, which is "diffgesture_lite.__main__" under the console script and "__main__" under
+        # ``python -m``, so both are named. A ResourceWarning is reported wherever the collector
+        # happens to run, not where the file was left open: never the package's own
         warnings.simplefilter("ignore")
-        warnings.filterwarnings("default", module=r"diffgesture_lite(\.|$)")
+        warnings.filterwarnings("default", module=r"(diffgesture_lite(\.|$)|__main__$)")
+        warnings.filterwarnings("ignore", category=ResourceWarning)
         try:
             args.func(args)
         except UsageError as e:   # only the user's mistakes: a bug raises with its traceback
             print(f"diffgesture-lite {args.command}: error: {e}", file=sys.stderr)
             return 2
+        finally:
+            gc.collect()   # what a library left for the collector goes while its warnings are hidden
     return 0
 
 

@@ -11,12 +11,23 @@ A checkpoint folder can also hold the state of the run that made it, to continue
 (the live weights, Adam's moments and step counts, the EMA, the generators' states as uint8, the
 epoch order) and ``train_state.json`` the rest (step, settings, config, the optimizer's
 hyper-parameters, the history so far, the list of tensors and the file's SHA-256).
+
+Every file the package writes for a user (checkpoints here, and the command line's npz, GIF and
+JSON outputs) goes through the two functions at the end, :func:`check_output_file` (before any
+work: a folder that can be written, not a folder where a file is meant, nothing replaced
+without ``overwrite``) and :func:`staged` (the file is written under a temporary name in the same
+folder and renamed to exactly its path, so it is there whole or not at all, and a file that
+appeared at that path meanwhile is not replaced without ``overwrite``).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -27,7 +38,7 @@ from .model import DiffGesture
 from .resources import DEFAULT_MODEL_PATH
 
 __all__ = ["save_model", "load_model", "save_training_state", "load_training_state", "CheckpointError",
-           "DEFAULT_MODEL_PATH", "FORMAT", "STATE_FORMAT"]
+           "check_output_file", "staged", "DEFAULT_MODEL_PATH", "FORMAT", "STATE_FORMAT"]
 
 FORMAT = "diffgesture_lite/1"
 STATE_FORMAT = "diffgesture_lite/train_state/1"
@@ -43,6 +54,32 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _read_meta(path: Path) -> dict:
+    """A checkpoint's JSON file as a dict, or a CheckpointError (not JSON, not an object, nested
+    too deep or with a number too long to read)."""
+    try:
+        meta = json.loads(path.read_text())
+    except (ValueError, RecursionError) as e:   # JSONDecodeError, UnicodeDecodeError, int digits
+        raise CheckpointError(f"{path} is not valid JSON ({type(e).__name__}: {e})") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path} holds a JSON {type(meta).__name__}, expected an object")
+    return meta
+
+
+def _check_folder(path: Path, names, overwrite: bool, holds: str) -> None:
+    """Before writing ``names`` into the folder ``path``: it is not a file, none of them exists
+    unless ``overwrite``, and they can be written; else a CheckpointError."""
+    if path.exists() and not path.is_dir():
+        raise CheckpointError(f"{path} exists and is not a folder")
+    if not overwrite and any((path / n).exists() for n in names):
+        raise CheckpointError(f"{path} already holds {holds}; pass overwrite=True to replace it")
+    for n in names:
+        try:
+            check_output_file(path / n, overwrite=True)
+        except ValueError as e:
+            raise CheckpointError(str(e)) from None
+
+
 def save_model(model: DiffGesture, path: str | Path, mean_dir: torch.Tensor | None = None,
                info: dict | None = None, overwrite: bool = False) -> Path:
     """Write ``path/model.safetensors`` and ``path/model.json``; returns the folder.
@@ -55,10 +92,7 @@ def save_model(model: DiffGesture, path: str | Path, mean_dir: torch.Tensor | No
     from safetensors.torch import save_file
 
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise CheckpointError(f"{path} exists and is not a folder")
-    if not overwrite and ((path / WEIGHTS).exists() or (path / META).exists()):
-        raise CheckpointError(f"{path} already holds a checkpoint; pass overwrite=True to replace it")
+    _check_folder(path, (WEIGHTS, META), overwrite, "a checkpoint")
     if mean_dir is not None:
         mean_dir = torch.as_tensor(mean_dir, dtype=torch.float32).flatten()
         if mean_dir.numel() != model.cfg.pose_dim:
@@ -69,10 +103,15 @@ def save_model(model: DiffGesture, path: str | Path, mean_dir: torch.Tensor | No
         raise CheckpointError("save_model needs the mean direction vector (mean_dir) the poses were centred with: "
                               "set it with model.set_pose_statistics(...) or pass mean_dir=")
     mean_dir = model.mean_dir.detach().cpu()
-    path.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    save_file(state, str(path / WEIGHTS), metadata={"format": FORMAT})
-    meta = {
+    with _staged_checkpoint(path, (WEIGHTS, META), overwrite) as (weights, meta_file):
+        save_file(state, str(weights), metadata={"format": FORMAT})
+        meta_file.write_text(json.dumps(_model_meta(model, mean_dir, _sha256(weights), info), indent=2))
+    return path
+
+
+def _model_meta(model: DiffGesture, mean_dir: torch.Tensor, weights_sha256: str, info: dict | None) -> dict:
+    return {
         "format": FORMAT,
         "package_version": __version__,
         "config": model.cfg.to_dict(),
@@ -80,11 +119,20 @@ def save_model(model: DiffGesture, path: str | Path, mean_dir: torch.Tensor | No
                      "kind": "linear"},
         "mean_dir": [float(x) for x in mean_dir],
         "n_parameters": model.n_parameters(),
-        "weights_sha256": _sha256(path / WEIGHTS),
+        "weights_sha256": weights_sha256,
         "info": info or {},
     }
-    (path / META).write_text(json.dumps(meta, indent=2))
-    return path
+
+
+@contextmanager
+def _staged_checkpoint(path: Path, names, overwrite: bool):
+    """:func:`staged` for files of a checkpoint folder, a file that appeared meanwhile being a
+    CheckpointError."""
+    try:
+        with staged([path / n for n in names], overwrite=overwrite) as tmp:
+            yield tmp
+    except FileExistsError as e:
+        raise CheckpointError(str(e)) from None
 
 
 def load_model(path: str | Path | None = None, device: str | torch.device = "cpu") -> DiffGesture:
@@ -103,18 +151,15 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
     for f in (WEIGHTS, META):
         if not (path / f).is_file():
             raise CheckpointError(f"checkpoint {path} is missing {f}")
-    try:
-        meta = json.loads((path / META).read_text())
-    except json.JSONDecodeError as e:
-        raise CheckpointError(f"{path / META} is not valid JSON ({e})") from e
+    meta = _read_meta(path / META)
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{path / META}: unknown format {meta.get('format')!r}, expected {FORMAT!r}")
+    try:   # before the weights are read or a tensor is made: sizes and the parameter count are checked
+        cfg = ModelConfig.from_dict(meta.get("config"))
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path / META}: bad config ({e})") from None
     if meta.get("weights_sha256") and meta["weights_sha256"] != _sha256(path / WEIGHTS):
         raise CheckpointError(f"{path / WEIGHTS} does not match the SHA-256 in {META}: truncated or modified")
-    try:
-        cfg = ModelConfig.from_dict(meta["config"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise CheckpointError(f"{path / META}: bad config ({e})") from e
     try:
         state = load_file(str(path / WEIGHTS))
     except (SafetensorError, OSError) as e:
@@ -122,7 +167,10 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
     model = DiffGesture(cfg)
     expected = model.state_dict()
     if "mean_dir" not in state and "mean_dir" in meta:  # written before the buffers existed
-        state["mean_dir"] = torch.tensor(meta["mean_dir"], dtype=torch.float32)
+        try:
+            state["mean_dir"] = torch.tensor(meta["mean_dir"], dtype=torch.float32)
+        except (TypeError, ValueError, RuntimeError, OverflowError) as e:
+            raise CheckpointError(f"{path / META}: mean_dir is not a list of numbers ({e})") from None
         state.setdefault("pose_scale", torch.ones(cfg.pose_dim))
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
@@ -131,6 +179,9 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
         raise CheckpointError(
             f"weights in {path} do not fit its config ({cfg.context_code}, {cfg.backbone}, hidden {cfg.hidden}): "
             f"missing {missing[:5]}, unexpected {unexpected[:5]}, wrong shape {wrong[:5]}")
+    bad = sorted(k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all()))
+    if bad:
+        raise CheckpointError(f"weights in {path} hold NaN or infinite values ({bad[:5]}): a run that diverged")
     model.load_state_dict(state)
     model.meta = meta
     return model.to(device).eval()
@@ -152,10 +203,7 @@ def save_training_state(state, path: str | Path, overwrite: bool = False) -> Pat
     if not isinstance(state, TrainState):
         raise CheckpointError(f"save_training_state needs a TrainState, got {type(state).__name__}")
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise CheckpointError(f"{path} exists and is not a folder")
-    if not overwrite and ((path / STATE_TENSORS).exists() or (path / STATE_META).exists()):
-        raise CheckpointError(f"{path} already holds a training state; pass overwrite=True to replace it")
+    _check_folder(path, (STATE_TENSORS, STATE_META), overwrite, "a training state")
     tensors = {f"model/{k}": v for k, v in state.model.items()}
     tensors |= {f"ema/{k}": v for k, v in (state.ema or {}).items()}
     opt_scalars = {}
@@ -168,19 +216,19 @@ def save_training_state(state, path: str | Path, overwrite: bool = False) -> Pat
     tensors["rng/order"] = state.rng_order
     tensors |= {f"rng/shard/{j}": g for j, g in enumerate(state.rng_shards)}
     tensors["perm"] = state.perm
-    path.mkdir(parents=True, exist_ok=True)
-    save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(path / STATE_TENSORS),
-              metadata={"format": STATE_FORMAT})
-    meta = {
-        "format": STATE_FORMAT, "package_version": __version__,
-        "step": state.step, "steps": state.steps, "pos": state.pos, "settings": state.settings,
-        "config": state.config, "base_lrs": state.base_lrs, "ema_updates": state.ema_updates,
-        "optimizer_param_groups": state.optimizer["param_groups"], "optimizer_scalars": opt_scalars,
-        "n_shards": len(state.rng_shards), "has_ema": state.ema is not None,
-        "tensors": sorted(tensors), "tensors_sha256": _sha256(path / STATE_TENSORS),
-        "history": state.history,
-    }
-    (path / STATE_META).write_text(json.dumps(meta, indent=1))
+    with _staged_checkpoint(path, (STATE_TENSORS, STATE_META), overwrite) as (tensors_file, meta_file):
+        save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tensors_file),
+                  metadata={"format": STATE_FORMAT})
+        meta = {
+            "format": STATE_FORMAT, "package_version": __version__,
+            "step": state.step, "steps": state.steps, "pos": state.pos, "settings": state.settings,
+            "config": state.config, "base_lrs": state.base_lrs, "ema_updates": state.ema_updates,
+            "optimizer_param_groups": state.optimizer["param_groups"], "optimizer_scalars": opt_scalars,
+            "n_shards": len(state.rng_shards), "has_ema": state.ema is not None,
+            "tensors": sorted(tensors), "tensors_sha256": _sha256(tensors_file),
+            "history": state.history,
+        }
+        meta_file.write_text(json.dumps(meta, indent=1))
     return path
 
 
@@ -200,13 +248,9 @@ def load_training_state(path: str | Path):
         if not (path / f).is_file():
             raise CheckpointError(f"{path} holds no training state to resume from (missing {f}; a run writes "
                                   "it with its checkpoint)")
-    try:
-        meta = json.loads((path / STATE_META).read_text())
-    except json.JSONDecodeError as e:
-        raise CheckpointError(f"{path / STATE_META} is not valid JSON ({e})") from e
-    if not isinstance(meta, dict) or meta.get("format") != STATE_FORMAT:
-        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-        raise CheckpointError(f"{path / STATE_META}: unknown format {got!r}, expected {STATE_FORMAT!r}")
+    meta = _read_meta(path / STATE_META)
+    if meta.get("format") != STATE_FORMAT:
+        raise CheckpointError(f"{path / STATE_META}: unknown format {meta.get('format')!r}, expected {STATE_FORMAT!r}")
     if meta.get("tensors_sha256") != _sha256(path / STATE_TENSORS):
         raise CheckpointError(f"{path / STATE_TENSORS} does not match the SHA-256 in {STATE_META}: "
                               "truncated or modified")
@@ -235,5 +279,85 @@ def load_training_state(path: str | Path):
             history=meta["history"],
             ema={k[4:]: v for k, v in t.items() if k.startswith("ema/")} if meta["has_ema"] else None,
             ema_updates=int(meta["ema_updates"]))
-    except (KeyError, TypeError, ValueError) as e:
+    except (KeyError, TypeError, ValueError, OverflowError, AttributeError) as e:
         raise CheckpointError(f"{path / STATE_META} is incomplete ({type(e).__name__}: {e})") from e
+
+
+# ----------------------------------------------------------------------------------------------
+# writing a user's files: checked before the work, then whole or not at all
+# ----------------------------------------------------------------------------------------------
+
+
+def check_output_file(path: str | Path, overwrite: bool = False, flag: str = "overwrite=True") -> Path:
+    """``path`` as a Path if a file can be written at exactly that path, else a ValueError saying why.
+
+    Refused: a folder (even with ``overwrite``), anything that is not a regular file (a device, a
+    link), an existing file unless ``overwrite`` (the message names ``flag``, the option that
+    allows it), a path under a file, a folder that cannot be written (tried by making a
+    temporary file in it, so a read-only disk shows too). Nothing is left behind.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder; give the path of a file to write")
+    if path.is_symlink() or (path.exists() and not path.is_file()):
+        raise ValueError(f"{path} exists and is not a regular file; give another path")
+    if path.exists() and not overwrite:
+        raise ValueError(f"{path} exists; pass {flag} to replace it")
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:   # the nearest folder there is: made later
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ValueError(f"cannot write {path}: {folder} is a file, not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".diffgesture-lite-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise ValueError(f"cannot write {path}: the folder {folder} is not writable ({e.strerror})") from None
+    return path
+
+
+@contextmanager
+def staged(paths, overwrite: bool = False):
+    """Write files whole or not at all: yields one temporary path per path in ``paths`` (the same
+    file name, in a hidden temporary folder beside it), and on a clean exit renames each to exactly
+    its path. Without ``overwrite`` a file that appeared at a path since it was checked is not
+    replaced (FileExistsError, the temporary files removed); on an exception nothing is renamed.
+    Check the paths first with :func:`check_output_file`; the folders are made here.
+    """
+    paths = [Path(p) for p in paths]
+    tmp_dirs: dict[Path, Path] = {}
+    try:
+        tmp = []
+        for p in paths:
+            if p.parent not in tmp_dirs:
+                p.parent.mkdir(parents=True, exist_ok=True)
+                tmp_dirs[p.parent] = Path(tempfile.mkdtemp(dir=p.parent, prefix=f".{p.name}.partial-"))
+            tmp.append(tmp_dirs[p.parent] / p.name)
+        yield tmp
+        for t, p in zip(tmp, paths):
+            if not t.is_file():
+                raise RuntimeError(f"the writer of {p} wrote nothing")
+            _commit(t, p, overwrite)
+    finally:
+        for d in tmp_dirs.values():
+            shutil.rmtree(d, ignore_errors=True)
+
+
+def _commit(tmp: Path, path: Path, overwrite: bool) -> None:
+    """Rename ``tmp`` to ``path`` (one folder); without ``overwrite`` never over an existing file."""
+    if overwrite:
+        os.replace(tmp, path)
+        return
+    try:
+        os.link(tmp, path)              # atomic, and fails if path exists
+    except FileExistsError:
+        raise FileExistsError(f"{path} appeared while this ran (another run?); it is kept: pass "
+                              "--overwrite (overwrite=True) to replace it") from None
+    except OSError:                     # no hard links here: claim the name, then replace the claim
+        try:
+            os.close(os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            raise FileExistsError(f"{path} appeared while this ran (another run?); it is kept: pass "
+                                  "--overwrite (overwrite=True) to replace it") from None
+        os.replace(tmp, path)

@@ -3,22 +3,47 @@
 ``ted_gesture`` and ``ted_expressive`` are the paper's models (Section B of the supplementary and
 the authors' code); ``tiny`` is the CPU-sized model the notebooks train. Every field has the
 paper's value unless a preset says otherwise.
+
+A config is checked when it is made, whether by a preset or from a checkpoint's ``model.json``:
+every field has its type (an int is not a float or a bool, a flag is a bool) and its range
+(:data:`SIZE_RANGES`: generous bounds around the presets), and the network it describes is at
+most :data:`MAX_PARAMETERS` parameters, counted by :attr:`ModelConfig.n_parameters` by
+arithmetic alone, so a config that would need terabytes is refused before any tensor is made.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import numbers
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 from .clip import N_POSES, N_PRE_POSES
+from .sampling import check_guidance
+from .skeleton import SKELETONS
 
-__all__ = ["ModelConfig", "preset", "PRESETS", "BACKBONES", "PREDICTIONS", "TIME_EMBEDDINGS", "COURSE_RECIPE"]
+__all__ = ["ModelConfig", "preset", "PRESETS", "BACKBONES", "PREDICTIONS", "TIME_EMBEDDINGS", "COURSE_RECIPE",
+           "SIZE_RANGES", "MAX_PARAMETERS"]
 
 BACKBONES = ("transformer", "gru", "conv")
 PREDICTIONS = ("eps", "x0", "v")
 TIME_EMBEDDINGS = ("beta", "sinusoidal")
+
+# every integer field's inclusive range: wide around the presets (the paper's largest model has
+# hidden 512, depth 8, 126-D poses, 500 steps), narrow enough that no single field can ask for a
+# network or a schedule no machine holds
+SIZE_RANGES: dict[str, tuple[int, int]] = {
+    "pose_dim": (1, 1024), "n_poses": (1, 1024), "n_pre_poses": (0, 1023), "audio_dim": (1, 4096),
+    "text_dim": (1, 4096), "vocab_size": (1, 1_000_000), "speaker_dim": (1, 4096), "n_speakers": (1, 100_000),
+    "hidden": (1, 8192), "depth": (1, 128), "heads": (1, 8192), "gru_layers": (1, 64),
+    "diffusion_steps": (1, 10_000), "time_dim": (1, 4096),
+}
+# the largest network a config may describe: 4x the paper's TED Expressive model (25.6 M), so
+# 400 MB of float32 weights (and three times that more for Adam while training)
+MAX_PARAMETERS = 100_000_000
+# Table 1's audio encoder (encoder.WavEncoder): its fixed output width and parameter count
+WAV_FEATURES, WAV_PARAMETERS = 32, 69_728
 
 
 def context_flags(code: str) -> dict[str, bool]:
@@ -77,32 +102,90 @@ class ModelConfig:
     acceleration_loss: float = 0.0  # weight of the same on second differences
 
     def __post_init__(self):
-        if self.backbone not in BACKBONES:
-            raise ValueError(f"backbone must be one of {BACKBONES}, got {self.backbone!r}")
-        for f in ("pose_dim", "n_poses", "hidden", "depth", "heads", "diffusion_steps", "gru_layers"):
-            if getattr(self, f) < 1:
-                raise ValueError(f"{f} must be >= 1, got {getattr(self, f)}")
+        """Check every field's type and range, then the parameter count (nothing is allocated)."""
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.type == "int":
+                lo, hi = SIZE_RANGES[f.name]
+                if not isinstance(v, numbers.Integral) or isinstance(v, bool) or not lo <= v <= hi:
+                    raise ValueError(f"{f.name} must be an integer in {lo}..{hi}, got {v!r}")
+                object.__setattr__(self, f.name, int(v))   # numpy integers become plain ints
+            elif f.type == "float":
+                if not isinstance(v, numbers.Real) or isinstance(v, bool) or not math.isfinite(v):
+                    raise ValueError(f"{f.name} must be a finite number, got {v!r}")
+                object.__setattr__(self, f.name, float(v))
+            elif f.type == "bool" and not isinstance(v, bool):
+                raise ValueError(f"{f.name} must be true or false, got {v!r}")
+            elif f.type == "str" and not isinstance(v, str):
+                raise ValueError(f"{f.name} must be a string, got {v!r}")
+        for f, names in (("backbone", BACKBONES), ("prediction", PREDICTIONS), ("time_embedding", TIME_EMBEDDINGS),
+                         ("skeleton", tuple(SKELETONS))):
+            if getattr(self, f) not in names:
+                raise ValueError(f"{f} must be one of {names}, got {getattr(self, f)!r}")
+        if self.pose_dim != SKELETONS[self.skeleton].pose_dim:
+            raise ValueError(f"pose_dim must be the {self.skeleton} skeleton's {SKELETONS[self.skeleton].pose_dim}, "
+                             f"got {self.pose_dim}")
+        if self.use_audio and (self.audio_dim, self.n_poses) != (WAV_FEATURES, N_POSES):
+            raise ValueError(f"with audio, audio_dim and n_poses must be the audio encoder's {WAV_FEATURES} features "
+                             f"x {N_POSES} frames (Table 1), got {self.audio_dim} x {self.n_poses}")
         if not 0 <= self.n_pre_poses < self.n_poses:
             raise ValueError(f"n_pre_poses must be in [0, n_poses), got {self.n_pre_poses}")
+        if self.heads > self.hidden:
+            raise ValueError(f"heads must be at most hidden ({self.hidden}), got {self.heads}")
         if self.backbone == "transformer" and (self.depth % 2 or self.hidden % self.heads):
             raise ValueError("transformer: depth must be even (two groups) and hidden divisible by heads, "
                              f"got depth={self.depth}, hidden={self.hidden}, heads={self.heads}")
+        if not 0 < self.mlp_ratio <= 64 or int(self.hidden * self.mlp_ratio) < 1:
+            raise ValueError(f"mlp_ratio must be in (0, 64] with at least one MLP channel, got {self.mlp_ratio}")
         if not 0 < self.beta_1 < self.beta_T < 1:
             raise ValueError(f"need 0 < beta_1 < beta_T < 1, got {self.beta_1}, {self.beta_T}")
         if not 0 <= self.null_cond_prob < 1:
             raise ValueError(f"null_cond_prob must be in [0, 1), got {self.null_cond_prob}")
-        if not math.isfinite(self.guidance) or self.guidance < 0:
-            raise ValueError(f"guidance must be a finite number >= 0, got {self.guidance}")
-        if self.prediction not in PREDICTIONS:
-            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
-        if self.time_embedding not in TIME_EMBEDDINGS:
-            raise ValueError(f"time_embedding must be one of {TIME_EMBEDDINGS}, got {self.time_embedding!r}")
-        if self.time_dim < 1:
-            raise ValueError(f"time_dim must be >= 1, got {self.time_dim}")
+        check_guidance(self.guidance)   # the sampling range of the guidance scale (sampling.RANGES)
         for f in ("velocity_loss", "acceleration_loss"):
-            v = getattr(self, f)
-            if not math.isfinite(v) or v < 0:
-                raise ValueError(f"{f} must be a finite weight >= 0, got {v}")
+            if getattr(self, f) < 0:
+                raise ValueError(f"{f} must be a finite weight >= 0, got {getattr(self, f)}")
+        if self.n_parameters > MAX_PARAMETERS:
+            raise ValueError(f"this config describes a network of {self.n_parameters:,} parameters, more than the "
+                             f"{MAX_PARAMETERS:,} allowed (hidden {self.hidden}, depth {self.depth}, "
+                             f"{self.backbone})")
+
+    @property
+    def n_parameters(self) -> int:
+        """The parameter count of the :class:`~diffgesture_lite.model.DiffGesture` this config
+        builds, by arithmetic on the sizes alone (``DiffGesture.n_parameters()`` counts the real
+        tensors; a test keeps the two equal for every backbone and context)."""
+        H, C, D = self.hidden, self.pose_dim, self.dim_input
+
+        def linear(i, o):       # nn.Linear(i, o) and nn.Conv1d(i, o, 1)
+            return i * o + o
+
+        def conv_bn(i, o):      # Conv1d(i, o, 3) + BatchNorm1d(o)
+            return i * o * 3 + o + 2 * o
+
+        n = self.context_dim                                          # the learned null context
+        if self.use_audio:
+            n += WAV_PARAMETERS
+        if self.use_text:                                             # Embedding(vocab, 32) + 2-level TCN (k = 3)
+            E, T = 32, self.text_dim
+            n += self.vocab_size * E + (E * T * 3 + T) + (T * T * 3 + T) + (linear(E, T) if E != T else 0)
+            n += 2 * (T * T * 3 + T)
+        if self.use_speaker:                                          # Embedding + 2-layer MLP
+            S = self.speaker_dim
+            n += self.n_speakers * S + 2 * linear(S, S)
+        if self.time_embedding == "sinusoidal":                      # 64 features -> hidden -> time_dim
+            n += linear(64, H) + linear(H, self.time_dim)
+        head = linear(H, H // 2) + linear(H // 2, C)
+        if self.backbone == "transformer":                           # timm Block: qkv, proj, 2 LayerNorms, MLP
+            M = int(H * self.mlp_ratio)
+            block = 4 * H * H + 2 * H * M + 9 * H + M
+            n += linear(D, H) + self.n_poses * H + self.depth * block + 4 * H + head
+        elif self.backbone == "gru":                                 # bidirectional: two directions per layer
+            n += 2 * (3 * H * (D + H) + 6 * H) + (self.gru_layers - 1) * 2 * (3 * H * (2 * H + H) + 6 * H) + head
+        else:                                                         # the 1-D U-Net of ConvDenoiser
+            n += (conv_bn(D, H) + conv_bn(H, 2 * H) + conv_bn(2 * H, 2 * H) + conv_bn(4 * H, H)
+                  + conv_bn(2 * H, H) + linear(H, C))
+        return n
 
     @property
     def context_dim(self) -> int:
@@ -133,10 +216,13 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
+        """A config from a dict of its fields (e.g. a checkpoint's ``model.json``), checked."""
+        if not isinstance(d, dict):
+            raise ValueError(f"a ModelConfig is a mapping of its fields, got {type(d).__name__}")
         known = {f.name for f in fields(cls)}
         unknown = set(d) - known
         if unknown:
-            raise ValueError(f"unknown ModelConfig fields {sorted(unknown)}")
+            raise ValueError(f"unknown ModelConfig fields {sorted(map(str, unknown))}")
         return cls(**d)
 
     def to_json(self, path: str | Path | None = None) -> str:

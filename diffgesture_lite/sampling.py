@@ -26,9 +26,27 @@ eta 0 (unused by DDPM). DDIM-50 is the fast choice (``benchmarks/stabilizer_effe
 FGD within 3 % at eta 0 and 10 % at eta 1 with the shipped model; with the paper-recipe model
 deterministic DDIM amplified its errors at small t).
 
-A config is validated without a model at construction (names, types, finite non-negative
-numbers: NaN and infinities are rejected) and against a model by :meth:`SamplingConfig.resolve`
-(t0 and DDIM steps within 0..T, ``None`` filled in).
+Every number has a sane range, :data:`RANGES` (inclusive bounds; ``"T"`` is the model's number of
+diffusion steps), checked here and nowhere else; the command line and the README quote it:
+
+=============  ==============  ==============================================================
+``t0``         0 .. T          the stabilizer acts on the steps t <= t0 of the T there are
+``guidance``   0 .. 10         s = 0 is unconditional, 1 conditional, the paper's 1.15 a little
+                               past it. A few times the paper's value still gives poses of the
+                               data's scale (jerkier as s grows); s in the tens extrapolates
+                               eps far off the data, and 1e9 gives finite nonsense
+``ddim_steps`` 1 .. T          DDIM visits a subset of the T steps
+``eta``        0 .. 1          DDIM's sigma_t; eta = 1 is DDPM's posterior noise. Above 1 the
+                               noise exceeds what x_{t-1}'s marginal allows (the term
+                               1 - alphabar_{t-1} - sigma_t^2 turns negative), and eta = 1e30
+                               gives NaN
+``seed``       0 .. 2**63 - 1  a signed 64-bit integer: torch's and numpy's generators take it,
+                               and so does a training run's derived seed + 1
+=============  ==============  ==============================================================
+
+A config is validated without a model at construction (names, types, numbers finite and within
+their ranges: NaN and infinities are rejected) and against a model by
+:meth:`SamplingConfig.resolve` (t0 and DDIM steps within 0..T, ``None`` filled in).
 """
 
 from __future__ import annotations
@@ -51,10 +69,14 @@ from .stabilizer import (
     make_strategy,
 )
 
-__all__ = ["SamplingConfig", "SAMPLERS", "STRATEGIES", "RAMPS", "check_guidance", "check_eta",
+__all__ = ["SamplingConfig", "SAMPLERS", "STRATEGIES", "RAMPS", "RANGES", "check_guidance", "check_eta",
            "check_ddim_steps", "check_seed"]
 
 SAMPLERS = ("ddpm", "ddim")
+
+# the sane range of every number (inclusive); "T" = the model's diffusion steps (module docstring)
+RANGES: dict[str, tuple] = {"t0": (0, "T"), "guidance": (0.0, 10.0), "ddim_steps": (1, "T"), "eta": (0.0, 1.0),
+                            "seed": (0, 2 ** 63 - 1)}
 
 # old keyword -> its name now, so that a renamed keyword gets a helpful error
 RENAMED = {"noise": "strategy", "schedule": "ramp", "steps": "ddim_steps"}
@@ -73,18 +95,23 @@ def _integer(x) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
 
+def _check_number(name: str, what: str, x) -> float:
+    """``x`` as a float: a finite real number within ``RANGES[name]``, or a ValueError."""
+    lo, hi = RANGES[name]
+    if not _real(x) or not math.isfinite(x) or not lo <= x <= hi:
+        raise ValueError(f"{what} must be a finite number >= {lo:g} and <= {hi:g}, got {x!r}")
+    return float(x)
+
+
 def check_guidance(guidance) -> float:
-    """The classifier-free guidance scale as a float: a finite number >= 0, or a ValueError."""
-    if not _real(guidance) or not math.isfinite(guidance) or guidance < 0:
-        raise ValueError(f"guidance scale must be a finite number >= 0, got {guidance!r}")
-    return float(guidance)
+    """The classifier-free guidance scale as a float: a finite number in ``RANGES["guidance"]``
+    (0..10), or a ValueError."""
+    return _check_number("guidance", "guidance scale", guidance)
 
 
 def check_eta(eta) -> float:
-    """DDIM's eta as a float: a finite number >= 0, or a ValueError."""
-    if not _real(eta) or not math.isfinite(eta) or eta < 0:
-        raise ValueError(f"DDIM eta must be a finite number >= 0, got {eta!r}")
-    return float(eta)
+    """DDIM's eta as a float: a finite number in ``RANGES["eta"]`` (0..1), or a ValueError."""
+    return _check_number("eta", "DDIM eta", eta)
 
 
 def check_ddim_steps(steps, num_steps: int | None = None) -> int:
@@ -96,9 +123,11 @@ def check_ddim_steps(steps, num_steps: int | None = None) -> int:
 
 
 def check_seed(seed) -> int:
-    """A sampling seed as an int: an integer >= 0, or a ValueError."""
-    if not _integer(seed) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    """A seed as an int: an integer in ``RANGES["seed"]`` (0..2**63 - 1, a signed 64-bit integer
+    that every generator of the package takes), or a ValueError."""
+    lo, hi = RANGES["seed"]
+    if not _integer(seed) or not lo <= seed <= hi:
+        raise ValueError(f"seed must be an integer >= {lo} and <= 2**63 - 1 (a 64-bit generator seed), got {seed!r}")
     return int(seed)
 
 
