@@ -46,7 +46,8 @@ def _user_input(what: str, fn, *args, **kwargs):
     try:
         return fn(*args, **kwargs)
     except (ValueError, FileNotFoundError) as e:
-        raise UsageError(f"{what}: {e}" if what else str(e)) from None
+        msg = str(e) or f"{type(e).__name__} (no detail given)"   # never an empty "--audio: "
+        raise UsageError(f"{what}: {msg}" if what else msg) from None
 
 
 def _positive(kind, most=None):
@@ -68,10 +69,13 @@ def _seed(s):
     from .sampling import check_seed
 
     try:
-        return check_seed(int(s))
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {s!r}") from None
+    try:
+        return check_seed(v)
     except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e) if s.lstrip("+-").isdigit() else f"expected an integer, got {s!r}") \
-            from None
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -394,7 +398,7 @@ def _add_sampling(p):
                    help=f"DDIM steps, {r['ddim_steps']} (default {d.ddim_steps})")
     p.add_argument("--eta", type=float, default=d.eta,
                    help=f"DDIM eta, {r['eta']}: 0 deterministic, 1 DDPM's noise (default {d.eta:g})")
-    p.add_argument("--seed", type=int, default=d.seed, help=f"sampling seed, 0..2**63-1 (default {d.seed})")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"sampling seed, {r['seed']} (default {d.seed})")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -458,7 +462,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="gestures for an audio file, as a GIF or an .npz")
     g.add_argument("--audio", required=True, help="any audio file librosa reads")
     g.add_argument("--out", required=True, help="OUT.gif or OUT.npz")
-    g.add_argument("--overwrite", action="store_true")
+    g.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     g.add_argument("--windows", default=None, choices=WINDOW_MODES,
                    help="sequential: one 34-frame window after another (the paper's); parallel: all windows in "
                         "one batch, tied at every step (default: parallel with DDPM, sequential with DDIM, where "
@@ -508,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--val-every", type=_positive(int), default=500)
     t.add_argument("--backbone", default="transformer", choices=BACKBONES)
     t.add_argument("--context", default="100", help="audio/text/speaker as 0/1 digits (Table 2), default 100")
-    t.add_argument("--overwrite", action="store_true")
+    t.add_argument("--overwrite", action="store_true", help="replace the checkpoint in --out")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
 
@@ -519,7 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--steps", type=_positive(int), default=3000, help="training steps")
     a.add_argument("--seed", type=_seed, default=0)
     a.add_argument("--data-seed", type=_seed, default=0)
-    a.add_argument("--overwrite", action="store_true")
+    a.add_argument("--overwrite", action="store_true", help="replace STEM.safetensors and STEM.json")
     a.add_argument("--quiet", action="store_true")
     a.set_defaults(func=cmd_train_ae)
 

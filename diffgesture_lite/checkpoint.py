@@ -51,7 +51,11 @@ class CheckpointError(ValueError):
 
 
 def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    h = hashlib.sha256()
+    with open(path, "rb") as f:   # in 1 MB pieces: a huge file is slow, never a memory error
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def _read_meta(path: Path) -> dict:
