@@ -108,7 +108,7 @@ def main(argv=None) -> dict:
     model = load_model(args.model) if args.model else load_model()
     test = SyntheticCoSpeech("test", n_talks=args.test_talks)
     score = make_scorer(test, SyntheticCoSpeech("train"), load_feature_extractor())
-    other = torch.roll(test.audio, len(test) // 2, 0)
+    other = torch.roll(test.audio, test.other_talk_shift(), 0)
     rows, t0 = {}, time.perf_counter()
     for name, change in CHANGES.items():
         own = score(sample_split(model, test, audio=change(test.audio), sampling=SAMPLING))

@@ -520,6 +520,15 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
         """Model-space poses back to unit direction vectors: add the mean, renormalise."""
         return normalize_dirs(poses + self.mean_dir.to(poses), self.skeleton)
 
+    def other_talk_shift(self) -> int:
+        """The roll of the windows (``torch.roll(audio, shift, 0)``) that gives every window the audio
+        of the talk half the split away: a whole number of talks, for any number of them (at least 2)."""
+        per_talk = {int((self.talk_index == k).sum()) for k in range(len(self.talks))}
+        if len(self.talks) < 2 or len(per_talk) != 1:
+            raise ValueError(f"another talk's audio needs at least 2 talks of equal length, got {len(self.talks)} "
+                             f"talk(s) of {sorted(per_talk)} windows")
+        return next(iter(per_talk)) * (len(self.talks) // 2)
+
     def swapped_script_poses(self, shift: int, shuffle_words: np.random.Generator | None = None) -> torch.Tensor:
         """(W, 34, C) model-space poses of every window as gestured to another talk's script.
 

@@ -43,12 +43,14 @@ def sample_split(model, ds: SyntheticCoSpeech, audio=None, unconditional: bool =
     as keywords (e.g. ``seed=0``) choose the sampler; one generator runs through all batches.
     """
     s = model.resolve_sampling(sampling, **overrides)
-    g = s.generator()
+    device = next(model.parameters()).device
+    g = s.generator(device)
     audio = ds.audio if audio is None else audio
     out = []
     for i in range(0, len(ds), batch_size):
         batch = ds.batch(slice(i, i + batch_size)) | {"audio": audio[i:i + batch_size]}
-        out.append(model.sample(batch=batch, sampling=s, unconditional=unconditional, generator=g))
+        batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+        out.append(model.sample(batch=batch, sampling=s, unconditional=unconditional, generator=g).cpu())
     return torch.cat(out)
 
 
@@ -111,7 +113,7 @@ def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: Syntheti
     rows = {"ground truth": score(test_ds.poses)}
     runs = {"DiffGesture (tiny)": {}}
     if controls:
-        shift = len(test_ds) // 2  # another talk's window: talks are 21 windows long
+        shift = test_ds.other_talk_shift()   # every window gets the audio of a talk half the split away
         runs["control: null context"] = {"unconditional": True}
         runs["control: other window's audio"] = {"audio": torch.roll(test_ds.audio, shift, 0)}
     for name, kw in runs.items():

@@ -167,7 +167,8 @@ def test_evaluate_has_its_controls_and_both_oracles():
 
     torch.manual_seed(0)
     model = DiffGesture(preset("tiny", diffusion_steps=8))
-    test, train = SyntheticCoSpeech("test", n_talks=4), SyntheticCoSpeech("train", n_talks=2)   # 84 windows
+    # an odd number of talks: the audio-swap control must still roll by whole talks
+    test, train = SyntheticCoSpeech("test", n_talks=3), SyntheticCoSpeech("train", n_talks=2)   # 63 windows
     model.set_pose_statistics(train.mean_dir, train.poses)
     res = evaluate(model, test, train, seed=0)
     assert list(res["rows"]) == ["ground truth", "DiffGesture (tiny)", "control: null context",
@@ -176,3 +177,55 @@ def test_evaluate_has_its_controls_and_both_oracles():
     assert res["n_clips"] == len(test) and abs(rows["ground truth"]["FGD"]) < 1e-6
     assert len(rows[WORDLESS_ORACLE]["FGD_draws"]) == 8
     assert rows[WORDLESS_ORACLE]["FGD"] > 0 and rows[WORDLESS_ORACLE]["BC"] > rows[OTHER_ORACLE]["BC"]
+
+
+def test_other_talk_shift_gives_every_window_another_talks_audio():
+    from diffgesture_lite.data import SyntheticCoSpeech
+
+    for n in (2, 3, 5):
+        ds = SyntheticCoSpeech("test", n_talks=n, talk_seconds=6.0)
+        shift = ds.other_talk_shift()
+        rolled = torch.roll(ds.talk_index, shift, 0)
+        assert shift % (len(ds) // n) == 0 and bool((rolled != ds.talk_index).all()), (n, shift)
+    with pytest.raises(ValueError, match="at least 2 talks"):
+        SyntheticCoSpeech("test", n_talks=1, talk_seconds=6.0).other_talk_shift()
+
+
+def test_sample_split_puts_batch_and_generator_on_the_models_device():
+    """A model on another device (here: the meta device, which allocates nothing) gets its batches
+    and its generator there; the samples come back to the CPU for scoring."""
+    from types import SimpleNamespace
+
+    from diffgesture_lite.data import SyntheticCoSpeech
+    from diffgesture_lite.evaluate import sample_split
+
+    seen = []
+
+    class OnMeta(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.zeros(1, device="meta"))
+
+        def resolve_sampling(self, sampling=None, **overrides):
+            return SimpleNamespace(generator=lambda device=None: ("generator on", torch.device(device)))
+
+        def sample(self, batch, sampling, unconditional, generator):
+            seen.append(({k: v.device.type for k, v in batch.items() if torch.is_tensor(v)}, generator))
+            return torch.zeros(len(batch["audio"]), 34, 27)
+
+    ds = SyntheticCoSpeech("test", n_talks=2, talk_seconds=6.0)
+    out = sample_split(OnMeta(), ds, batch_size=8)
+    assert out.shape == (len(ds), 34, 27) and out.device.type == "cpu"
+    assert seen and all(set(devices.values()) == {"meta"} for devices, _ in seen)
+    assert all(g == ("generator on", torch.device("meta")) for _, g in seen)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_evaluate_a_model_on_cuda():
+    from diffgesture_lite import DiffGesture, preset
+    from diffgesture_lite.data import SyntheticCoSpeech
+    from diffgesture_lite.evaluate import sample_split
+
+    ds = SyntheticCoSpeech("test", n_talks=2, talk_seconds=6.0)
+    model = DiffGesture(preset("tiny", diffusion_steps=8)).to("cuda")
+    assert sample_split(model, ds, seed=0).device.type == "cpu"
