@@ -32,7 +32,7 @@ def main(argv=None) -> dict:
     t = time.perf_counter()
     model = load_model(args.model)
     test = SyntheticCoSpeech("test", model.cfg.skeleton, n_talks=4)
-    other = torch.roll(test.audio, test.other_talk_shift(), 0)
+    other = torch.roll(test.audio, len(test) // 2, 0)
     res = {"model": str(args.model or "shipped"), "config": model.cfg.to_dict(),
            "error_own_audio": error_by_t(model, test, n=args.n),
            "error_other_audio": error_by_t(model, test, n=args.n, audio=other),

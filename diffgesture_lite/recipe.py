@@ -74,7 +74,7 @@ def variant(name: str):
 def _score_pair(model, test, score, seed: int) -> dict:
     """Metrics with the windows' own audio and with another talk's audio (half the split away)."""
     out = {}
-    other = torch.roll(test.audio, test.other_talk_shift(), 0)
+    other = torch.roll(test.audio, len(test) // 2, 0)
     for key, audio in (("own", None), ("other", other)):
         t = time.perf_counter()
         poses = sample_split(model, test, audio=audio, sampling=EVAL_SAMPLING.replace(seed=seed))
