@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from diffgesture_lite.ablations import seed_values
+from diffgesture_lite.data import FPS, N_POSES, STRIDE
 from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE, write_between_markers
 from diffgesture_lite.resources import asset_path, results_path
 
@@ -196,8 +197,9 @@ def findings() -> str:
     abl_raw = _results("ablations.json")
     t3_jerk = {k: [r["metrics"]["jerk"] for r in abl_raw[n]["runs"]] for k, n in
                (("GRU", "gru-100"), ("1D-Conv", "conv-100"), ("transformer", "transformer-100"))}
-    windows = 500 * 1008 / 128   # the paper's 500 epochs of our 1,008 training windows at batch 128
-    steps_abl = abl_raw["transformer-100"]["steps"]
+    run0 = abl_raw["transformer-100"]["runs"][0]
+    steps_abl, talks_abl = abl_raw["transformer-100"]["steps"], run0["train_talks"]
+    windows = talks_abl * ((16 * FPS - N_POSES) // STRIDE + 1)   # 16 s talks cut every STRIDE frames
     bc_excess = me["BC"] - gt["BC"]
 
     lines = [
@@ -291,10 +293,10 @@ def findings() -> str:
         f"{' in both seeds' if t3_seeds else ' (the seeds overlap)'}, with the transformer "
         f"{'the jerkiest' if max(t3_jerk, key=lambda k: min(t3_jerk[k])) == 'transformer' else 'not the jerkiest'} "
         f"(jerk {_span(t3_jerk['transformer'])} against {_span(t3_jerk['GRU'] + t3_jerk['1D-Conv'])}); the "
-        f"shipped transformer, after its 18,000 steps, is at {me['FGD']:.2f}. The paper's budget, 500 epochs "
-        f"at batch 128, would be about {windows:,.0f} steps on our {1008:,} training windows at that batch "
-        f"(about {windows * 128 / 32:,.0f} at our batch of 32); the ablations ran {steps_abl:,} at batch 32 "
-        "to fit a CPU session.",
+        f"shipped transformer, after its 18,000 steps, is at {me['FGD']:.2f}. The paper's budget, 500 epochs, "
+        f"would be {500 * windows / 128:,.0f} steps at the authors' batch of 128 on the ablations' {windows:,} "
+        f"training windows ({talks_abl} talks), or {500 * windows / 32:,.0f} at our batch of 32; the ablations "
+        f"ran {steps_abl:,} steps at batch 32 to fit a CPU session.",
     ]
     return "\n".join(lines)
 
