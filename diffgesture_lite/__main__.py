@@ -23,7 +23,6 @@ written.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import math
 import shutil
@@ -560,8 +559,6 @@ def main(argv=None) -> int:
         except UsageError as e:   # only the user's mistakes: a bug raises with its traceback
             print(f"diffgesture-lite {args.command}: error: {e}", file=sys.stderr)
             return 2
-        finally:
-            gc.collect()   # what a library left for the collector goes while its warnings are hidden
     return 0
 
 

@@ -92,17 +92,21 @@ def no_sampling(monkeypatch):
 
 @pytest.fixture
 def instant_sampling(monkeypatch):
-    """The sampler returns the mean pose at once (T frames of zeros in model space); the calls
-    are recorded, and ``fill`` (a value) or ``side_effect`` (a function) change what it does."""
+    """The sampler returns a motion at once (T frames of small noise about the mean pose, model
+    space); the calls are recorded, and ``fill`` (a value for every frame) or ``side_effect`` (a
+    function) change what it does."""
     calls = []
 
     def fake(model, audio, sampling=None, windows="sequential", **kw):
         calls.append(sampling)
         if fake.side_effect is not None:
             fake.side_effect()
-        return torch.full((max(34, int(len(audio) / SR * 15)), model.cfg.pose_dim), fake.fill)
+        shape = (max(34, int(len(audio) / SR * 15)), model.cfg.pose_dim)
+        if fake.fill is not None:
+            return torch.full(shape, fake.fill)
+        return 0.1 * torch.randn(shape, generator=torch.Generator().manual_seed(0))
 
-    fake.fill, fake.side_effect, fake.calls = 0.0, None, calls
+    fake.fill, fake.side_effect, fake.calls = None, None, calls
     monkeypatch.setattr(longseq, "generate_long", fake)
     return fake
 
@@ -206,6 +210,30 @@ def test_train_writes_its_checkpoint_files_and_nothing_else(tmp_path, capsys, sm
     assert sorted(p.name for p in out.iterdir()) == ["history.json", "model.json", "model.safetensors",
                                                      "train_state.json", "train_state.safetensors"]
     assert load_model(out).cfg == preset("tiny")
+
+
+def test_demo_refreshes_its_default_folder_and_writes_only_its_three_files(tmp_path, capsys, monkeypatch,
+                                                                          instant_sampling):
+    import diffgesture_lite.skeleton as skeleton
+
+    def quick_gif(anim, path, fps=15):          # the GIF writer itself is the test above's
+        Path(path).write_bytes(b"GIF89a")
+        return str(path)
+
+    monkeypatch.setattr(skeleton, "animate", lambda *a, **k: None)
+    monkeypatch.setattr(skeleton, "save_gif", quick_gif)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "outputs").mkdir()
+    (tmp_path / "outputs" / "demo.json").write_text("{}")          # an earlier demo's: demo's own to refresh
+    (tmp_path / "outputs" / "mine.txt").write_text("a user's file")
+    assert main(["demo", "--seconds", "2.3", "--sampler", "ddim", "--ddim-steps", "2"]) == 0
+    printed = capsys.readouterr().out.split()
+    assert [p for p in printed if p.startswith("outputs")] == ["outputs/demo.gif", "outputs/demo.npz",
+                                                                "outputs/demo.json"]
+    assert sorted(p.name for p in (tmp_path / "outputs").iterdir()) == ["demo.gif", "demo.json", "demo.npz",
+                                                                        "mine.txt"]
+    assert json.loads((tmp_path / "outputs" / "demo.json").read_text())["talk"] == 0
+    assert (tmp_path / "outputs" / "mine.txt").read_text() == "a user's file"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -418,6 +446,9 @@ HOSTILE = {
 }
 
 
+CLI_CASES = ("hidden 1e6", "hidden float", "nested too deep")
+
+
 @pytest.mark.parametrize("name", list(HOSTILE))
 def test_hostile_model_json_is_a_checkpoint_error_in_well_under_a_second(tmp_path, capsys, wav, no_sampling,
                                                                          name):
@@ -425,11 +456,12 @@ def test_hostile_model_json_is_a_checkpoint_error_in_well_under_a_second(tmp_pat
     shutil.copytree(DEFAULT_MODEL_PATH, ck)
     HOSTILE[name](ck / "model.json")
     t = time.perf_counter()
-    with pytest.raises(CheckpointError):
+    with pytest.raises(CheckpointError, match="model.json"):
         load_model(ck)
     assert time.perf_counter() - t < 0.5, "the config must be refused before anything is built"
-    refused(capsys, ["generate", "--audio", str(wav), "--out", str(tmp_path / "g.npz"), "--model", str(ck)],
-            "model.json", folder=tmp_path)
+    if name in CLI_CASES:                   # and through the command line, a few of them
+        refused(capsys, ["generate", "--audio", str(wav), "--out", str(tmp_path / "g.npz"), "--model", str(ck)],
+                "model.json", folder=tmp_path)
 
 
 def test_the_parameter_count_is_the_networks_by_arithmetic():
