@@ -317,7 +317,7 @@ def check_output_file(path: str | Path, overwrite: bool = False, flag: str = "ov
         os.close(fd)
         os.unlink(probe)
     except OSError as e:
-        raise ValueError(f"cannot write {path}: the folder {folder} is not writable ({e.strerror})") from None
+        raise ValueError(f"cannot write {path}: the folder {folder} is not writable ({e.strerror or e})") from None
     return path
 
 
@@ -342,6 +342,9 @@ def staged(paths, overwrite: bool = False):
         for t, p in zip(tmp, paths):
             if not t.is_file():
                 raise RuntimeError(f"the writer of {p} wrote nothing")
+            if not overwrite and p.exists():   # before any is renamed: not one file of a set alone
+                _appeared(p)
+        for t, p in zip(tmp, paths):
             _commit(t, p, overwrite)
     finally:
         for d in tmp_dirs.values():
@@ -356,12 +359,15 @@ def _commit(tmp: Path, path: Path, overwrite: bool) -> None:
     try:
         os.link(tmp, path)              # atomic, and fails if path exists
     except FileExistsError:
-        raise FileExistsError(f"{path} appeared while this ran (another run?); it is kept: pass "
-                              "--overwrite (overwrite=True) to replace it") from None
+        _appeared(path)
     except OSError:                     # no hard links here: claim the name, then replace the claim
         try:
             os.close(os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
         except FileExistsError:
-            raise FileExistsError(f"{path} appeared while this ran (another run?); it is kept: pass "
-                                  "--overwrite (overwrite=True) to replace it") from None
+            _appeared(path)
         os.replace(tmp, path)
+
+
+def _appeared(path: Path):
+    raise FileExistsError(f"{path} appeared while this ran (another run?); it is kept: pass --overwrite "
+                          "(overwrite=True) to replace it")

@@ -398,6 +398,13 @@ def test_staged_writes_whole_files_or_nothing(tmp_path):
     with staged([target], overwrite=True) as (tmp,):
         tmp.write_text("3")
     assert target.read_text() == "3"
+    with pytest.raises(FileExistsError, match="b.json appeared"):   # a set of files: none alone
+        with staged([tmp_path / "sub" / "a2.json", tmp_path / "sub" / "b.json"]) as (a2, b):
+            a2.write_text("a")
+            b.write_text("b")
+            (tmp_path / "sub" / "b.json").write_text("the other run's")
+    assert not (tmp_path / "sub" / "a2.json").exists()
+    (tmp_path / "sub" / "b.json").unlink()
     assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == ["sub", "sub/a.json"]
     with pytest.raises(ValueError, match="is a folder"):
         check_output_file(tmp_path / "sub", overwrite=True)
