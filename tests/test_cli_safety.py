@@ -554,5 +554,6 @@ def test_the_readme_states_the_ranges_and_the_overwrite_rule():
     for name, (lo, hi) in RANGES.items():
         hi = "T" if hi == "T" else ("2**63 - 1" if name == "seed" else f"{hi:g}")
         lo = f"{lo:g}" if isinstance(lo, float) else str(lo)
-        assert f"`--{name.replace('_', '-')}` {lo}..{hi}" in para, name
+        stated = f"`--{name.replace('_', '-')}` {lo}..{hi}"
+        assert stated in para, f"the README's paragraph of the CLI's promise must state {stated} (sampling.RANGES)"
     assert "--overwrite" in para and "temporary" in para
