@@ -397,6 +397,9 @@ def _add_sampling(p):
                    help=f"DDIM steps, {r['ddim_steps']} (default {d.ddim_steps})")
     p.add_argument("--eta", type=float, default=d.eta,
                    help=f"DDIM eta, {r['eta']}: 0 deterministic, 1 DDPM's noise (default {d.eta:g})")
+    p.add_argument("--dpmpp-steps", type=int, default=d.dpmpp_steps,
+                   help=f"DPM-Solver++ steps, {r['dpmpp_steps']} (default {d.dpmpp_steps}; deterministic: "
+                        "the strategy has no effect)")
     p.add_argument("--seed", type=int, default=d.seed, help=f"sampling seed, {r['seed']} (default {d.seed})")
 
 

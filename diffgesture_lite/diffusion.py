@@ -1,4 +1,5 @@
-"""DDPM (Ho et al. 2020) as DiffGesture uses it, plus a DDIM sampler (Song et al. 2021).
+"""DDPM (Ho et al. 2020) as DiffGesture uses it, plus DDIM (Song et al. 2021) and DPM-Solver++
+(Lu et al. 2022) samplers.
 
 Forward process, with linear betas from beta_1 = 1e-4 to beta_T = 0.02 over T = 500 steps and
 beta_0 = 0 padded at index 0 (so tables are indexed by t directly)::
@@ -14,6 +15,13 @@ Reverse step (the supplementary's Eq. in Section A.1)::
     sigma_t^2 = (1 - alphabar_{t-1}) / (1 - alphabar_t) beta_t        (so sigma_1 = 0: z unused at t = 1)
 
 where z comes from a noise strategy of :mod:`diffgesture_lite.stabilizer`.
+
+Beyond the paper, two samplers skip steps: DDIM (:func:`ddim_sample`) and DPM-Solver++(2M)
+(:func:`dpmpp_sample`). With eta = 0 DDIM is a first-order solver of the probability-flow ODE,
+DPM-Solver++(2M) a second-order one of the same ODE written for the data prediction x0_hat, in
+lambda_t = log(sqrt(alphabar_t) / sqrt(1 - alphabar_t)) (half the log signal-to-noise ratio).
+All three take the network as ``eps_fn(x_t, t)``; the x0 estimate is computed from it, so a model
+that predicts x0 (converted to eps by :meth:`DiffGesture.predict`) is converted back exactly.
 """
 
 from __future__ import annotations
@@ -23,10 +31,11 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-from .sampling import check_ddim_steps, check_eta
+from .sampling import check_ddim_steps, check_dpmpp_steps, check_eta
 from .stabilizer import NoiseStrategy, make_strategy
 
-__all__ = ["extract", "VarianceSchedule", "q_sample", "p_sample", "ddpm_sample", "ddim_sample", "ddim_timesteps"]
+__all__ = ["extract", "VarianceSchedule", "q_sample", "p_sample", "ddpm_sample", "ddim_sample", "ddim_timesteps",
+           "dpmpp_sample"]
 
 EpsFn = Callable[[torch.Tensor, int], torch.Tensor]  # (x_t (B, N, C), t) -> eps (B, N, C)
 
@@ -51,9 +60,10 @@ class VarianceSchedule(nn.Module):
         alpha_bars = torch.cumprod(alphas, 0)                        # alphabar_t, alphabar_0 = 1
         sigmas = torch.zeros_like(betas)
         sigmas[1:] = ((1 - alpha_bars[:-1]) / (1 - alpha_bars[1:]) * betas[1:]).sqrt()  # sigma_t, sigma_1 = 0
+        lambdas = 0.5 * (alpha_bars.log() - (1 - alpha_bars).log())  # lambda_t = log(alpha_t / sigma_t), lambda_0 = inf
         for name, v in dict(betas=betas, alphas=alphas, alpha_bars=alpha_bars, sigmas=sigmas,
                             sqrt_alpha_bars=alpha_bars.sqrt(),
-                            sqrt_one_minus_alpha_bars=(1 - alpha_bars).sqrt()).items():
+                            sqrt_one_minus_alpha_bars=(1 - alpha_bars).sqrt(), lambdas=lambdas).items():
             self.register_buffer(name, v.float(), persistent=False)
 
     def uniform_sample_t(self, batch_size: int, generator: torch.Generator | None = None, device=None) -> torch.Tensor:
@@ -143,6 +153,68 @@ def ddim_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, steps: int = 5
         x = ab_prev.sqrt() * x0_hat + (1 - ab_prev - sigma ** 2).clamp_min(0).sqrt() * eps
         if eta > 0 and t_prev > 0:
             x = x + sigma * strategy.sample(shape, t, generator=generator, device=x.device, dtype=x.dtype)
+        if traj is not None:
+            traj.append(x.cpu())
+    if traj is not None:
+        return x, torch.stack(traj[::-1])
+    return x
+
+
+@torch.no_grad()
+def dpmpp_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, steps: int = 20,
+                 generator: torch.Generator | None = None, device=None, x_T: torch.Tensor | None = None,
+                 return_trajectory: bool = False, timesteps: list[int] | None = None):
+    """DPM-Solver++(2M) (beyond the paper; Lu et al. 2022, "DPM-Solver++: Fast Solver for Guided
+    Sampling of Diffusion Probabilistic Models", Algorithm 2): a deterministic, second-order
+    multistep solver of the probability-flow ODE, written for the data prediction
+    x_theta(x_t, t) = x0_hat. shape = (B, N, C).
+
+    In the paper's notation, with alpha_t = sqrt(ab_t), sigma_t = sqrt(1 - ab_t) and timesteps
+    t_0 = T > t_1 > ... > t_{M-1} = 1 (DDIM's, ``steps`` = M of them, one network call each) and
+    t_M = 0::
+
+        lambda_t    = log(alpha_t / sigma_t)                         (lambda_0 = inf: ab_0 = 1)
+        x_theta_i   = (x_{t_i} - sigma_{t_i} eps(x_{t_i}, t_i)) / alpha_{t_i}
+        h_i         = lambda_{t_i} - lambda_{t_{i-1}},   r_i = h_{i-1} / h_i
+        D_i         = (1 + 1 / (2 r_i)) x_theta_{i-1} - 1 / (2 r_i) x_theta_{i-2}
+        x_{t_i}     = sigma_{t_i} / sigma_{t_{i-1}} x_{t_{i-1}} - alpha_{t_i} (e^{-h_i} - 1) D_i
+
+    The first step (no earlier x_theta yet) and the last (to t_M = 0, where sigma = 0 and h = inf)
+    are first order, D_i = x_theta_{i-1}; the last one returns x_0 = x_theta_{M-1}, the data
+    prediction at t = 1 (diffusers' ``final_sigmas_type="zero"``). A first-order step is DDIM's
+    with eta = 0, so ``steps`` <= 2 gives DDIM's numbers. ``timesteps`` (descending, in 1..T)
+    replaces DDIM's spacing, e.g. to follow another library's.
+
+    Deterministic: no noise enters, so there is no noise strategy for the stabilizer to shape;
+    ``generator`` draws only x_T. Returns x_0 (B, N, C), or (x_0, trajectory) with the trajectory
+    (M+1, B, N, C) on the CPU, index 0 holding x_0 and index M holding x_T.
+    """
+    T = schedule.num_steps
+    if timesteps is None:
+        ts = ddim_timesteps(T, check_dpmpp_steps(steps, T))
+    else:
+        ts = [int(t) for t in timesteps]
+        if not ts or any(not 1 <= t <= T for t in ts) or any(a <= b for a, b in zip(ts, ts[1:])):
+            raise ValueError(f"timesteps must be strictly decreasing integers in 1..{T}, got {timesteps!r}")
+    ts = ts + [0]                                            # t_0 = T > ... > t_{M-1} > t_M = 0
+    x = _start(shape, generator, device, x_T)
+    traj = [x.cpu()] if return_trajectory else None
+    alpha, sigma, lam = schedule.sqrt_alpha_bars, schedule.sqrt_one_minus_alpha_bars, schedule.lambdas
+    x_theta_prev, h_prev = None, None                       # x_theta_{i-2} and h_{i-1}
+    for i in range(1, len(ts)):
+        s, t = ts[i - 1], ts[i]                              # one step t_{i-1} -> t_i
+        eps = eps_fn(x, s)                                   # (B, N, C)
+        x_theta = (x - sigma[s] * eps) / alpha[s]            # x_theta_{i-1}: the data prediction
+        h = lam[t] - lam[s]                                  # h_i (inf at t_M = 0)
+        if x_theta_prev is None or t == 0:
+            D = x_theta                                      # first order
+        else:
+            r = h_prev / h                                   # r_i
+            D = (1 + 1 / (2 * r)) * x_theta - 1 / (2 * r) * x_theta_prev
+        # x_{t_i} = sigma_{t_i} / sigma_{t_{i-1}} x_{t_{i-1}} - alpha_{t_i} (e^{-h_i} - 1) D_i
+        # (at t_M = 0: sigma = 0, alpha = 1, e^{-h} = 0, so x_0 = D = x_theta_{M-1})
+        x = sigma[t] / sigma[s] * x - alpha[t] * torch.expm1(-h) * D
+        x_theta_prev, h_prev = x_theta, h
         if traj is not None:
             traj.append(x.cpu())
     if traj is not None:

@@ -199,14 +199,16 @@ class Explorer:
         used = result["noise_steps"]
         corr = result["strategy"].correlation()
         n_corr = int((corr[used] > 0).sum()) if len(used) else 0
-        sampler = ("DDPM (all T steps)" if s["sampler"] == "ddpm"
-                   else f"DDIM {s['ddim_steps']} steps, eta {s['eta']:g}")
+        sampler = {"ddpm": "DDPM (all T steps)", "ddim": f"DDIM {s['ddim_steps']} steps, eta {s['eta']:g}",
+                   "dpmpp": f"DPM-Solver++ {s['dpmpp_steps']} steps"}[s["sampler"]]
         rows = "".join(
             f"<tr><td>{html.escape(k)}</td><td>{v['bc']:.3f}</td><td>{v['n_motion_beats']}</td>"
             f"<td>{v['acceleration']:.2f}</td><td>{v['jerk']:.1f}</td></tr>" for k, v in m.items())
         note = ""
         if s["sampler"] == "ddim" and s["eta"] == 0:
             note = "<br><i>eta = 0: deterministic DDIM draws no noise, so the strategy has no effect.</i>"
+        elif s["sampler"] == "dpmpp":
+            note = "<br><i>DPM-Solver++ is deterministic: it draws no noise, so the strategy has no effect.</i>"
         return (f"<b>{html.escape(result['label'])}</b>: {html.escape(repr(result['strategy']))}"
                 f", guidance {float(s['guidance']):g}, {sampler}, seed {s['seed']}; "
                 f"sampled in {result['seconds']:.2f} s. Noise drawn at {len(used)} steps, "

@@ -26,7 +26,8 @@ DDIM-50. At DDPM-500 its seam ratio is no worse (median 1.32 against 1.31 sequen
 (1.42 against 1.33, every repeat of the parallel mode at 1.33 or above). The paper-scale network
 is 1.5x faster at DDIM-50 (its forward is bound by arithmetic on a CPU, so batching saves only
 the per-call overhead). So the command line's ``generate`` and the explorer use ``"parallel"``
-with DDPM and ``"sequential"`` with DDIM (:func:`generate_windows`); the function's default stays
+with DDPM and ``"sequential"`` with DDIM and DPM-Solver++ (:func:`generate_windows`; DPM-Solver++
+takes DDIM's mode unmeasured, being the other few-step sampler); the function's default stays
 the paper's ``"sequential"``.
 
 Reading audio files (:func:`load_audio`, :func:`check_audio`) lives here too: long sequences are
@@ -43,7 +44,7 @@ import numpy as np
 import torch
 
 from .clip import AUDIO_LEN, FPS, N_POSES, N_PRE_POSES, SR
-from .diffusion import ddim_sample, ddpm_sample
+from .diffusion import ddim_sample, ddpm_sample, dpmpp_sample
 from .sampling import SamplingConfig
 
 __all__ = ["load_audio", "check_audio", "AUDIO_EXPECTED", "generate_long", "seam_jerk", "window_starts", "check_windows",
@@ -53,12 +54,14 @@ LONG_STRIDE = 30
 WINDOW_MODES = ("sequential", "parallel")
 # the command line's and the explorer's mode per sampler: the faster one where its seams are no
 # worse (benchmarks/longseq_parallel.py, the shipped model; see the module's docstring)
-GENERATE_WINDOWS = {"ddpm": "parallel", "ddim": "sequential"}
+GENERATE_WINDOWS = {"ddpm": "parallel", "ddim": "sequential",
+                    "dpmpp": "sequential"}   # few deterministic steps, as DDIM (not measured on its own)
 PARALLEL_WINDOW_BATCH = 16   # windows per denoiser call in parallel mode (32 rows with guidance)
 
 
 def generate_windows(sampler: str) -> str:
-    """The window mode ``generate`` and the explorer use with ``sampler`` ("ddpm" or "ddim")."""
+    """The window mode ``generate`` and the explorer use with ``sampler`` (a name in
+    :data:`~diffgesture_lite.sampling.SAMPLERS`)."""
     if sampler not in GENERATE_WINDOWS:
         raise ValueError(f"sampler must be one of {sorted(GENERATE_WINDOWS)}, got {sampler!r}")
     return GENERATE_WINDOWS[sampler]
@@ -275,12 +278,15 @@ def _sample_parallel(model, clips: list[dict], seed: torch.Tensor, speaker, samp
             seeds[1:] = x0_hat[:-1, S:S + n_pre]
             return eps
 
-        kw = dict(strategy=s.make_strategy(sched.num_steps), generator=generator, device=device)
+        kw = dict(generator=generator, device=device)
         shape = (W, N, C)
         if s.sampler == "ddpm":
-            x = ddpm_sample(eps_fn, sched, shape, **kw)
-        else:
-            x = ddim_sample(eps_fn, sched, shape, steps=s.ddim_steps, eta=s.eta, **kw)
+            x = ddpm_sample(eps_fn, sched, shape, strategy=s.make_strategy(sched.num_steps), **kw)
+        elif s.sampler == "ddim":
+            x = ddim_sample(eps_fn, sched, shape, steps=s.ddim_steps, eta=s.eta,
+                            strategy=s.make_strategy(sched.num_steps), **kw)
+        else:   # "dpmpp": deterministic, no strategy
+            x = dpmpp_sample(eps_fn, sched, shape, steps=s.dpmpp_steps, **kw)
         return model.denormalize(x).cpu()
     finally:
         model.train(was_training)

@@ -28,7 +28,7 @@ from torch import nn
 from .config import ModelConfig
 from .context import SpeakerEncoder, TextEncoder
 from .denoiser import build_denoiser
-from .diffusion import VarianceSchedule, ddim_sample, ddpm_sample, extract, q_sample
+from .diffusion import VarianceSchedule, ddim_sample, ddpm_sample, dpmpp_sample, extract, q_sample
 from .encoder import WavEncoder
 from .sampling import SAMPLERS, SamplingConfig, check_guidance
 from .skeleton import normalize_dirs
@@ -265,12 +265,13 @@ class DiffGesture(nn.Module):
 
         How to sample is a :class:`~diffgesture_lite.sampling.SamplingConfig` (``sampling``, whose
         fields may also be given as keywords: ``strategy``, ``ramp``, ``t0``, ``guidance``,
-        ``sampler``, ``ddim_steps``, ``eta``, ``seed``). The defaults are the paper's sampler, the
+        ``sampler``, ``ddim_steps``, ``eta``, ``dpmpp_steps``, ``seed``). The defaults are the paper's sampler, the
         same for this method, the command line and the explorer: DDPM over all T steps, smooth
         sampling (the authors' quadratic ramp, t0 = min(25, T)), the config's guidance (1.15).
         ``generator`` overrides ``seed``. ``unconditional`` samples from the null context alone
         (a control). The model runs in eval mode during sampling. With ``return_trajectory``
-        returns ``(x_0, trajectory)`` as :func:`~diffgesture_lite.diffusion.ddpm_sample` does.
+        returns ``(x_0, trajectory)`` as :func:`~diffgesture_lite.diffusion.ddpm_sample` does
+        (DDIM and DPM-Solver++: only the steps they visit).
         ``x_T`` (B, N, C) lives in the model's diffusion space (see ``normalize``); the sample
         and the trajectory come back scaled to mean-subtracted poses.
         """
@@ -290,12 +291,15 @@ class DiffGesture(nn.Module):
             eps_fn = self.guided_eps_fn(ctx, 0.0 if unconditional else s.guidance)
             shape = (ctx.shape[0], self.cfg.n_poses, self.cfg.pose_dim)
             device = ctx.device
-            kw = dict(strategy=s.make_strategy(T), generator=generator if generator is not None else
-                      s.generator(device), device=device, x_T=x_T, return_trajectory=return_trajectory)
+            kw = dict(generator=generator if generator is not None else s.generator(device), device=device,
+                      x_T=x_T, return_trajectory=return_trajectory)
             if s.sampler == "ddpm":
-                out = ddpm_sample(eps_fn, self.schedule, shape, **kw)
-            else:
-                out = ddim_sample(eps_fn, self.schedule, shape, steps=s.ddim_steps, eta=s.eta, **kw)
+                out = ddpm_sample(eps_fn, self.schedule, shape, strategy=s.make_strategy(T), **kw)
+            elif s.sampler == "ddim":
+                out = ddim_sample(eps_fn, self.schedule, shape, steps=s.ddim_steps, eta=s.eta,
+                                  strategy=s.make_strategy(T), **kw)
+            else:   # "dpmpp": deterministic, no strategy
+                out = dpmpp_sample(eps_fn, self.schedule, shape, steps=s.dpmpp_steps, **kw)
             # back from the diffusion space to mean-subtracted poses (the trajectory too)
             if return_trajectory:
                 return self.denormalize(out[0]), self.denormalize(out[1])

@@ -4,49 +4,55 @@ Everything that chooses *how* a trained DiffGesture draws a clip, named, default
 here once; :meth:`DiffGesture.sample`, the command line, the explorer, the evaluation and the
 benchmarks all take a SamplingConfig (or its fields as keywords, validated through it):
 
-=============  ==========================================================================
-``strategy``   the Diffusion Gesture Stabilizer's noise z(t): a name in ``STRATEGIES`` or a
-               :class:`~diffgesture_lite.stabilizer.NoiseStrategy` (default ``"smooth"``)
-``ramp``       smooth sampling's sigma_a1(t): a name in ``RAMPS`` or ``f(t, t0)`` (the
-               authors' ``"quadratic"``)
-``t0``         the stabilizer's threshold step; ``None`` = the authors' 25, or T if the
-               model has fewer diffusion steps
-``guidance``   the classifier-free guidance scale s (Section B); ``None`` = the model's
-               own ``ModelConfig.guidance`` (the paper's 1.15 in every preset)
-``sampler``    ``"ddpm"`` (the paper's: all T steps) or ``"ddim"`` (beyond the paper)
-``ddim_steps`` DDIM's number of steps (DDPM always runs all T)
-``eta``        DDIM's stochasticity: 0 is deterministic (and ignores the strategy), 1 draws
-               fresh noise z(t) through the strategy at every step
-``seed``       seeds the sampler's ``torch.Generator`` when no generator is given
-=============  ==========================================================================
+================  ==========================================================================
+``strategy``      the Diffusion Gesture Stabilizer's noise z(t): a name in ``STRATEGIES`` or a
+                  :class:`~diffgesture_lite.stabilizer.NoiseStrategy` (default ``"smooth"``)
+``ramp``          smooth sampling's sigma_a1(t): a name in ``RAMPS`` or ``f(t, t0)`` (the
+                  authors' ``"quadratic"``)
+``t0``            the stabilizer's threshold step; ``None`` = the authors' 25, or T if the
+                  model has fewer diffusion steps
+``guidance``      the classifier-free guidance scale s (Section B); ``None`` = the model's
+                  own ``ModelConfig.guidance`` (the paper's 1.15 in every preset)
+``sampler``       ``"ddpm"`` (the paper's: all T steps), ``"ddim"`` or ``"dpmpp"`` (both
+                  beyond the paper; ``"dpmpp"`` is DPM-Solver++(2M), Lu et al. 2022)
+``ddim_steps``    DDIM's number of steps (DDPM always runs all T)
+``eta``           DDIM's stochasticity: 0 is deterministic (and ignores the strategy), 1 draws
+                  fresh noise z(t) through the strategy at every step
+``dpmpp_steps``   DPM-Solver++'s number of steps (network calls). It is deterministic (the
+                  probability-flow ODE): no noise enters, so the strategy and eta have no effect
+``seed``          seeds the sampler's ``torch.Generator`` when no generator is given
+================  ==========================================================================
 
 The defaults are the paper's sampler, the one the shipped model is evaluated with: DDPM over
 all T = 500 steps, smooth sampling with the authors' quadratic ramp and t0 = 25, guidance 1.15,
 eta 0 (unused by DDPM). DDIM-50 is the fast choice (``benchmarks/stabilizer_effect``: 10x faster,
 FGD within 3 % at eta 0 and 10 % at eta 1 with the shipped model; with the paper-recipe model
-deterministic DDIM amplified its errors at small t).
+deterministic DDIM amplified its errors at small t). DPM-Solver++ (``"dpmpp"``) is the
+few-step choice: a second-order solver of the same ODE that deterministic DDIM solves to first
+order (``benchmarks/dpmpp`` measures it against DDPM-500 and against DDIM over all T steps).
 
 Every number has a sane range, :data:`RANGES` (inclusive bounds; ``"T"`` is the model's number of
 diffusion steps), checked here and nowhere else; the command line and the README quote it:
 
-=============  ==============  ==============================================================
-``t0``         0 .. T          the stabilizer acts on the steps t <= t0 of the T there are
-``guidance``   0 .. 10         s = 0 is unconditional, 1 conditional, the paper's 1.15 a little
-                               past it. A few times the paper's value still gives poses of the
-                               data's scale (jerkier as s grows); s in the tens extrapolates
-                               eps far off the data, and 1e9 gives finite nonsense
-``ddim_steps`` 1 .. T          DDIM visits a subset of the T steps
-``eta``        0 .. 1          DDIM's sigma_t; eta = 1 is DDPM's posterior noise. Above 1 the
-                               noise exceeds what x_{t-1}'s marginal allows (the term
-                               1 - alphabar_{t-1} - sigma_t^2 turns negative), and eta = 1e30
-                               gives NaN
-``seed``       0 .. 2**63 - 1  a signed 64-bit integer: torch's and numpy's generators take it,
-                               and so does a training run's derived seed + 1
-=============  ==============  ==============================================================
+================  ==============  ==============================================================
+``t0``            0 .. T          the stabilizer acts on the steps t <= t0 of the T there are
+``guidance``      0 .. 10         s = 0 is unconditional, 1 conditional, the paper's 1.15 a little
+                                  past it. A few times the paper's value still gives poses of the
+                                  data's scale (jerkier as s grows); s in the tens extrapolates
+                                  eps far off the data, and 1e9 gives finite nonsense
+``ddim_steps``    1 .. T          DDIM visits a subset of the T steps
+``dpmpp_steps``   1 .. T          DPM-Solver++ visits DDIM's subset of the T steps
+``eta``           0 .. 1          DDIM's sigma_t; eta = 1 is DDPM's posterior noise. Above 1 the
+                                  noise exceeds what x_{t-1}'s marginal allows (the term
+                                  1 - alphabar_{t-1} - sigma_t^2 turns negative), and eta = 1e30
+                                  gives NaN
+``seed``          0 .. 2**63 - 1  a signed 64-bit integer: torch's and numpy's generators take it,
+                                  and so does a training run's derived seed + 1
+================  ==============  ==============================================================
 
 A config is validated without a model at construction (names, types, numbers finite and within
 their ranges: NaN and infinities are rejected) and against a model by
-:meth:`SamplingConfig.resolve` (t0 and DDIM steps within 0..T, ``None`` filled in).
+:meth:`SamplingConfig.resolve` (t0 and the chosen sampler's steps within 0..T, ``None`` filled in).
 """
 
 from __future__ import annotations
@@ -70,13 +76,14 @@ from .stabilizer import (
 )
 
 __all__ = ["SamplingConfig", "SAMPLERS", "STRATEGIES", "RAMPS", "RANGES", "check_guidance", "check_eta",
-           "check_ddim_steps", "check_seed"]
+           "check_ddim_steps", "check_dpmpp_steps", "check_seed"]
 
-SAMPLERS = ("ddpm", "ddim")
+SAMPLERS = ("ddpm", "ddim", "dpmpp")
+DETERMINISTIC_SAMPLERS = ("dpmpp",)   # no noise z(t) at all: the strategy has nothing to shape
 
 # the sane range of every number (inclusive); "T" = the model's diffusion steps (module docstring)
 RANGES: dict[str, tuple] = {"t0": (0, "T"), "guidance": (0.0, 10.0), "ddim_steps": (1, "T"), "eta": (0.0, 1.0),
-                            "seed": (0, 2 ** 63 - 1)}
+                            "dpmpp_steps": (1, "T"), "seed": (0, 2 ** 63 - 1)}
 
 # old keyword -> its name now, so that a renamed keyword gets a helpful error
 RENAMED = {"noise": "strategy", "schedule": "ramp", "steps": "ddim_steps"}
@@ -114,12 +121,24 @@ def check_eta(eta) -> float:
     return _check_number("eta", "DDIM eta", eta)
 
 
-def check_ddim_steps(steps, num_steps: int | None = None) -> int:
-    """DDIM's step count as an int: in 1..num_steps (the model's T), or >= 1 if None."""
+def _check_steps(what: str, steps, num_steps: int | None) -> int:
+    """A step count as an int: in 1..num_steps (the model's T), or >= 1 if None."""
     if not _integer(steps) or steps < 1 or (num_steps is not None and steps > num_steps):
         bound = f"1..{num_steps} (the model's diffusion steps T)" if num_steps is not None else ">= 1"
-        raise ValueError(f"DDIM steps must be an integer in {bound}, got {steps!r}")
+        raise ValueError(f"{what} steps must be an integer in {bound}, got {steps!r}")
     return int(steps)
+
+
+def check_ddim_steps(steps, num_steps: int | None = None) -> int:
+    """DDIM's step count as an int: in ``RANGES["ddim_steps"]`` (1..num_steps, the model's T),
+    or >= 1 if None."""
+    return _check_steps("DDIM", steps, num_steps)
+
+
+def check_dpmpp_steps(steps, num_steps: int | None = None) -> int:
+    """DPM-Solver++'s step count (its network calls) as an int: in ``RANGES["dpmpp_steps"]``
+    (1..num_steps, the model's T), or >= 1 if None."""
+    return _check_steps("DPM-Solver++", steps, num_steps)
 
 
 def check_seed(seed) -> int:
@@ -147,6 +166,7 @@ class SamplingConfig:
     sampler: str = "ddpm"
     ddim_steps: int = 50
     eta: float = 0.0
+    dpmpp_steps: int = 20
     seed: int = 0
 
     def __post_init__(self):
@@ -157,7 +177,7 @@ class SamplingConfig:
         if self.sampler not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.sampler!r}; expected one of {SAMPLERS}")
         norm = {"ddim_steps": check_ddim_steps(self.ddim_steps), "eta": check_eta(self.eta),
-                "seed": check_seed(self.seed)}
+                "dpmpp_steps": check_dpmpp_steps(self.dpmpp_steps), "seed": check_seed(self.seed)}
         if self.t0 is not None:
             norm["t0"] = check_t0(self.t0)
         if self.guidance is not None:
@@ -191,13 +211,15 @@ class SamplingConfig:
 
     def resolve(self, num_steps: int, guidance: float) -> SamplingConfig:
         """This config for a model with ``num_steps`` diffusion steps T and trained guidance scale
-        ``guidance``: ``None`` filled in, t0 and DDIM steps checked against T, the strategy built
-        (so that a bad ramp for the t0 shows here)."""
+        ``guidance``: ``None`` filled in, t0 and the chosen sampler's steps checked against T, the
+        strategy built (so that a bad ramp for the t0 shows here)."""
         t0 = min(AUTHORS_T0, num_steps) if self.t0 is None else check_t0(self.t0, num_steps)
         out = replace(self, t0=t0, guidance=check_guidance(self.guidance if self.guidance is not None
                                                            else guidance))
         if self.sampler == "ddim":
             check_ddim_steps(self.ddim_steps, num_steps)
+        if self.sampler == "dpmpp":
+            check_dpmpp_steps(self.dpmpp_steps, num_steps)
         out.make_strategy(num_steps)
         return out
 
@@ -214,13 +236,14 @@ class SamplingConfig:
         """The timesteps t at which the sampler draws noise z(t) from the strategy (descending).
 
         DDPM: t = T..2 (sigma_1 = 0, so z is unused at t = 1). DDIM: its timesteps but the last,
-        and none at all when eta = 0 (deterministic DDIM ignores the strategy).
+        and none at all when eta = 0 (deterministic DDIM ignores the strategy). DPM-Solver++: none
+        (it solves the probability-flow ODE).
         """
         from .diffusion import ddim_timesteps
 
         if self.sampler == "ddpm":
             return list(range(num_steps, 1, -1))
-        if self.eta == 0:
+        if self.sampler in DETERMINISTIC_SAMPLERS or self.eta == 0:
             return []
         return ddim_timesteps(num_steps, self.ddim_steps)[:-1]
 
@@ -236,14 +259,17 @@ class SamplingConfig:
 
     def describe(self, num_steps: int) -> str:
         """One line for tables and result files, e.g. ``"ddpm-500, smooth t0=25, guidance 1.15"``
-        (the ramp is named when it is not the authors'). Call it on a resolved config."""
+        (the ramp is named when it is not the authors'; DPM-Solver++ names no strategy, it draws
+        no noise). Call it on a resolved config."""
+        guidance = "" if self.guidance is None else f", guidance {self.guidance:g}"
+        if self.sampler == "dpmpp":
+            return f"dpmpp-{self.dpmpp_steps} (deterministic){guidance}"
         sampler = f"ddpm-{num_steps}" if self.sampler == "ddpm" else f"ddim-{self.ddim_steps} (eta {self.eta:g})"
         s = self.strategy.name if isinstance(self.strategy, NoiseStrategy) else self.strategy
         ramp = check_ramp(self.ramp)[0]
         if s == "smooth" and ramp != AUTHORS_RAMP:
             s = f"smooth ({ramp})"
         t0 = f" t0={self.t0}" if s.split()[0] in ("smooth", "thresholding") and self.t0 is not None else ""
-        guidance = "" if self.guidance is None else f", guidance {self.guidance:g}"
         return f"{sampler}, {s}{t0}{guidance}"
 
 

@@ -15,7 +15,8 @@ from diffgesture_lite.skeleton import normalize_dirs
 
 SAMPLERS = [dict(sampler="ddpm", strategy="naive"), dict(sampler="ddpm"),            # smooth, the default
             dict(sampler="ddim", ddim_steps=7), dict(sampler="ddim", ddim_steps=7, eta=1.0, strategy="thresholding"),
-            dict(sampler="ddpm", guidance=1.0), dict(sampler="ddim", ddim_steps=5, guidance=0.0)]
+            dict(sampler="ddpm", guidance=1.0), dict(sampler="ddim", ddim_steps=5, guidance=0.0),
+            dict(sampler="dpmpp", dpmpp_steps=7)]
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +54,8 @@ def test_one_window_is_the_same_in_both_modes(model, kw):
     torch.testing.assert_close(par, seq, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("kw", SAMPLERS[1:4], ids=["ddpm-smooth", "ddim-eta0", "ddim-eta1-thresholding"])
+@pytest.mark.parametrize("kw", [*SAMPLERS[1:4], SAMPLERS[-1]],
+                         ids=["ddpm-smooth", "ddim-eta0", "ddim-eta1-thresholding", "dpmpp"])
 def test_windows_are_tied_at_every_step(model, audio, kw):
     seed_pose = torch.linspace(-0.2, 0.2, 27)
     calls, h = _record_denoiser(model)

@@ -46,6 +46,9 @@ def test_t0_default_follows_a_short_schedule():
     (dict(sampler="euler"), "unknown sampler"),
     (dict(ddim_steps=0), "DDIM steps must be an integer"),
     (dict(ddim_steps=2.0), "DDIM steps must be an integer"),
+    (dict(dpmpp_steps=0), "DPM-Solver\\+\\+ steps must be an integer"),
+    (dict(dpmpp_steps=2.0), "DPM-Solver\\+\\+ steps must be an integer"),
+    (dict(dpmpp_steps=True), "DPM-Solver\\+\\+ steps must be an integer"),
     (dict(eta=-1.0), "eta must be a finite number"),
     (dict(eta=float("nan")), "eta must be a finite number"),
     (dict(eta=float("-inf")), "eta must be a finite number"),
@@ -62,6 +65,7 @@ def test_bad_values_are_rejected_at_construction(kw, match):
 @pytest.mark.parametrize("kw, match", [
     (dict(t0=T50 + 1), r"t0 must be an integer in 0\.\.50"),
     (dict(sampler="ddim", ddim_steps=T50 + 1), r"DDIM steps must be an integer in 1\.\.50"),
+    (dict(sampler="dpmpp", dpmpp_steps=T50 + 1), r"DPM-Solver\+\+ steps must be an integer in 1\.\.50"),
     (dict(strategy="smooth", t0=0), "needs t0 >= 1"),
 ])
 def test_bad_values_for_the_model_are_rejected_by_resolve(tiny50, kw, match):
@@ -75,6 +79,7 @@ def test_what_resolve_accepts(tiny50):
     assert tiny50.resolve_sampling(strategy="smooth", ramp="step", t0=0).t0 == 0    # a step ramp may have t0 = 0
     # DDPM ignores the DDIM step count, so one beyond T is no error there
     assert tiny50.resolve_sampling(sampler="ddpm", ddim_steps=10 ** 6).ddim_steps == 10 ** 6
+    assert tiny50.resolve_sampling(sampler="ddim", dpmpp_steps=10 ** 6).dpmpp_steps == 10 ** 6
     s = tiny50.resolve_sampling(strategy="smooth", t0=10, ramp="linear").make_strategy(T50)
     assert isinstance(s, Smooth) and s.sigma_a1(0) == 1.0 and s.sigma_a1(10) == 0.0
     assert tiny50.resolve_sampling(guidance=2).guidance == 2.0 and tiny50.resolve_sampling().guidance == 1.15
@@ -100,7 +105,7 @@ def test_frozen_and_json():
         s.t0 = 3
     d = s.to_dict()
     assert d == dict(strategy="thresholding", ramp="quadratic", t0=10, guidance=None, sampler="ddim",
-                     ddim_steps=20, eta=1.0, seed=4)
+                     ddim_steps=20, eta=1.0, dpmpp_steps=20, seed=4)
     assert SamplingConfig(**d) == s
     assert s.describe(500) == "ddim-20 (eta 1), thresholding t0=10"
     assert SamplingConfig(ramp="cosine").resolve(500, 1.0).describe(500) == "ddpm-500, smooth (cosine) t0=25, guidance 1"
@@ -111,10 +116,11 @@ def test_noise_steps():
     assert SamplingConfig(sampler="ddim", ddim_steps=10, eta=0.0).noise_steps(T50) == []  # deterministic DDIM
     ts = SamplingConfig(sampler="ddim", ddim_steps=50, eta=1.0).noise_steps(500)
     assert len(ts) == 49 and ts[0] == 500 and ts[-1] > 1 and all(a > b for a, b in zip(ts, ts[1:]))
+    assert SamplingConfig(sampler="dpmpp", eta=1.0).noise_steps(500) == []   # DPM-Solver++ draws no noise
 
 
 def test_registries():
-    assert SAMPLERS == ("ddpm", "ddim")
+    assert SAMPLERS == ("ddpm", "ddim", "dpmpp")
     assert set(STRATEGIES) == {"naive", "constant", "thresholding", "smooth"}
     assert {"quadratic", "linear", "cosine", "step"} <= set(RAMPS)
 
