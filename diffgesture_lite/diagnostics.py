@@ -12,7 +12,9 @@ the ones the course uses to decide what a training recipe must fix:
   kept; at chosen t we form the model's x0 estimate from x_t,
   ``x0_hat = (x_t - sqrt(1 - alphabar_t) eps_hat) / sqrt(alphabar_t)``, and report the jerk of
   x_t and of x0_hat (joint positions, :func:`~diffgesture_lite.metrics.jitter`). A clean
-  estimate at large t that turns jerky as t falls says the network adds the jitter at small t.
+  estimate at large t that turns jerky as t falls would say the network adds the jitter at small t;
+  an estimate that is jerky from the start and stays above the data's (the paper-recipe model's,
+  notebook 05) says the chain leaves the network's error unremoved.
 * :func:`jitter_injected`: the final sample's jerk when the chain runs naive noise down to step
   t and noise-free (z = 0) below it: how much of the jitter the per-frame noise z of the last t
   steps injects.
