@@ -24,6 +24,8 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from .checks import TrainSetupError
+
 __all__ = ["init_distributed", "process_group", "shard_seed", "LossModule", "wrap", "running_stats",
            "average_running_stats", "reduce_loss_and_stop", "gather_generator_states"]
 
@@ -35,10 +37,8 @@ def init_distributed(device: str | torch.device = "cpu") -> tuple[int, int, torc
     started once with NCCL for ``device="cuda"`` (each process on ``cuda:LOCAL_RANK``) or gloo
     for ``"cpu"``; without it nothing is started and the answer is ``(0, 1, device)``. CUDA is used
     only when asked for, and asking for it without a GPU is a
-    :class:`~diffgesture_lite.train.TrainSetupError`.
+    :class:`~diffgesture_lite.checks.TrainSetupError`.
     """
-    from .train import TrainSetupError
-
     device = torch.device(device)
     if device.type not in ("cpu", "cuda"):
         raise TrainSetupError(f"device must be 'cpu' or 'cuda', got {str(device)!r}")

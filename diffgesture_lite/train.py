@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import torch
 
 from .augment import AudioAugment
+from .checks import TrainSetupError
 from .data import SyntheticCoSpeech
 from .distributed import (
     LossModule,
@@ -62,11 +63,6 @@ RECIPES: dict[str, dict] = {
     "course": dict(warmup_steps=200, final_lr_ratio=0.05, ema_decay=0.0, t_per_clip=4, augment=True),
 }
 AMP_MODES = ("bf16",)
-
-
-class TrainSetupError(ValueError):
-    """A run that cannot start: a bad argument, or a state that cannot continue this run. Raised
-    before the first step (the command line reports it as the user's mistake)."""
 
 
 def make_optimizer(model: DiffGesture, lr: float = 5e-4) -> torch.optim.Adam:

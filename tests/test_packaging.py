@@ -270,13 +270,52 @@ def test_no_import_cycles(package, top_level_only):
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]    # the check can fail
 
 
-def test_benchmarks_use_no_private_names_of_the_package():
+def private_uses(source: str) -> list[str]:
+    """Private names of diffgesture_lite that ``source`` reaches: ``from diffgesture_lite.x import _y``,
+    an import of a private module, or ``name._y`` where ``name`` was bound by an import of the package
+    (``import diffgesture_lite as dg``, ``from diffgesture_lite import metrics``,
+    ``from diffgesture_lite.model import DiffGesture``), at any depth of the code."""
     import ast
 
-    for path in sorted((ROOT / "benchmarks").glob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("diffgesture_lite"):
-                assert not any(a.name.startswith("_") for a in node.names), (path.name, ast.dump(node))
-                assert not any(part.startswith("_") for part in node.module.split(".")), path.name
-            if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
-                assert not (isinstance(node.value, ast.Name) and node.value.id.startswith("dgl")), path.name
+    tree = ast.parse(source)
+    bound, found = set(), []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.split(".")[0] == "diffgesture_lite":
+                    bound.add((a.asname or a.name).split(".")[0])
+                    found += [f"import {a.name}" for part in a.name.split(".") if part.startswith("_")]
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "diffgesture_lite":
+            found += [f"from {node.module} import {a.name}" for a in node.names if a.name.startswith("_")]
+            found += [f"from {node.module}" for part in node.module.split(".") if part.startswith("_")]
+            bound.update(a.asname or a.name for a in node.names)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+            base = node.value
+            while isinstance(base, ast.Attribute):
+                base = base.value
+            if isinstance(base, ast.Name) and base.id in bound:
+                found.append(f"{ast.unparse(node)}")
+    return found
+
+
+def test_the_private_access_guard_can_fail():
+    assert private_uses("from diffgesture_lite.metrics import _x")
+    assert private_uses("import diffgesture_lite as dg\ndef f():\n    return dg.metrics._helper(1)")
+    assert private_uses("from diffgesture_lite import course\ncourse._check_01_1")
+    assert private_uses("from diffgesture_lite.model import DiffGesture\nDiffGesture._guided(1)")
+    assert not private_uses("import diffgesture_lite as dg\ndg.metrics.fgd\nx = object()\nx._private")
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "benchmarks").glob("*.py")) + NOTEBOOKS,
+                         ids=lambda p: p.name)
+def test_benchmarks_and_notebooks_use_no_private_names_of_the_package(path):
+    if path.suffix == ".ipynb":
+        import json
+
+        cells = json.loads(path.read_text())["cells"]
+        source = "\n".join("".join(line for line in c["source"] if not line.lstrip().startswith(("%", "!")))
+                            for c in cells if c["cell_type"] == "code")
+    else:
+        source = path.read_text()
+    assert not private_uses(source), (path.name, private_uses(source))
