@@ -7,7 +7,7 @@ its figures, which are medians of repeats; a full run also regenerates the table
 This module stays free of heavy imports, so the memory benchmark's subprocesses start clean.
 """
 
-BENCHMARKS = ("data", "train_speed", "sampling", "noise", "paper_scale", "stabilizer_effect",
+BENCHMARKS = ("data", "train_speed", "sampling", "noise", "paper_scale", "stabilizer_effect", "dpmpp",
               "memory", "notebooks", "site_build", "explorer_latency")
 
 DESCRIPTIONS = {
@@ -18,6 +18,8 @@ DESCRIPTIONS = {
     "paper_scale": "ted_gesture DDPM-500: ours vs the authors' sampling loop timed in turns (batch 1/32, "
                    "1/2 threads), where a step's time goes, inference_mode, torch.compile",
     "stabilizer_effect": "jitter / FGD / BC of naive, thresholding, smooth; DDIM-50 vs DDPM-500",
+    "dpmpp": "DPM-Solver++ at 5-25 steps vs DDPM-500 and the probability-flow ODE (DDIM-500): FGD, BC own - other, "
+             "Diversity, jerk, acceleration, wall time, two seeds",
     "memory": "peak RSS of a training run and of a sampling run, each in a fresh process",
     "notebooks": "wall time of each notebook under nbmake and of the whole pytest run",
     "site_build": "wall time of python -m diffgesture_lite site (every notebook executed, HTML written)",
