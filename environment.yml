@@ -19,6 +19,7 @@ dependencies:
   - ipykernel>=6.25
   - ruff>=0.4
   - setuptools>=70.1
+  - diffusers>=0.30
   - pip
   - pip:
       - -e .[dev]
