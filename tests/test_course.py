@@ -19,7 +19,14 @@ import pytest
 import torch
 
 from diffgesture_lite import course
-from diffgesture_lite.course import EXERCISES, NOTEBOOKS, check, get_exercise, list_exercises
+from diffgesture_lite.course import (
+    EXERCISES,
+    NOTEBOOKS,
+    check,
+    checking,
+    get_exercise,
+    list_exercises,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SOLUTIONS = ROOT / "notebooks" / "solutions"
@@ -540,17 +547,27 @@ def _local_reference(ex_id: str, name: str):
     ("04.3", "exact", lambda x_t, t, s, sch: _local_reference("04.3", "exact")(x_t, t, s, sch)),
     ("05.4", "chain_diff_var", lambda t0, s, sch: _local_reference("05.4", "chain_diff_var")(sch, t0, s)),
     ("08.3", "losses", lambda model, batch, t, g: _local_reference("08.3", "losses")(model, batch, t, g)),
-    ("05.3", "_close", lambda s1, order: course._close(1, 1, "x") or math.comb(2 * order, order) * (1 - s1 ** 2)),
+    ("05.3", "close", lambda s1, order: checking.close(1, 1, "x") or math.comb(2 * order, order) * (1 - s1 ** 2)),
 ], ids=["04.3", "05.4", "08.3", "05.3 any course code"])
 def test_calling_the_checkers_code_is_refused(ex_id, name, cheat):
     with pytest.raises(AssertionError, match=rf"not to call the checker's own code \(course\..*{name}"):
         check(ex_id, cheat)
 
 
+def test_every_module_of_the_course_package_is_the_checkers_code():
+    """An answer to 05.3 (checked by course/ex05.py) that runs 06.1's checker (course/ex06.py) is refused."""
+    def cheat(s1, order):
+        EXERCISES["06.1"].checker(_solution("06.1"))
+        return math.comb(2 * order, order) * (1 - s1 ** 2)
+
+    with pytest.raises(AssertionError, match=r"not to call the checker's own code \(course\.ex06\._check_06_1\)"):
+        check("05.3", cheat)
+
+
 def test_every_refused_name_resolves():
     for ex in EXERCISES.values():
         assert ex.asks and not ex.asks.endswith("."), ex.id
-        codes, builtins = course._refused(ex.refuses)
+        codes, builtins = checking._refused(ex.refuses)
         assert len(set(codes.values()) | set(builtins.values())) == len(ex.refuses), ex.id
 
 

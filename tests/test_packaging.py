@@ -129,6 +129,8 @@ def test_wheel_installs_and_generates_from_another_directory(tmp_path):
     (wheel,) = (tmp_path / "dist").glob("diffgesture_lite-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     assert set(SHIPPED) <= names, sorted(set(SHIPPED) - names)
+    modules = {p.relative_to(src).as_posix() for p in (src / "diffgesture_lite").rglob("*.py")}   # subpackages too
+    assert modules <= names and "diffgesture_lite/course/ex08.py" in modules, sorted(modules - names)
     assert not any(n.startswith(("tests/", "benchmarks/", "notebooks/")) for n in names)
     site = tmp_path / "site"
     subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(wheel)], check=True,
