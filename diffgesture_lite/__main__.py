@@ -15,9 +15,9 @@ every output path is checked before any work (a folder that can be written, not 
 file is meant, nothing replaced without ``--overwrite``); each file is written under a temporary
 name beside it and renamed to exactly the path checked and printed, so it is there whole or not
 at all, and a file that appeared there meanwhile (another run) is kept unless ``--overwrite``.
-The outputs that ``demo`` and ``evaluate`` write when given no path (``outputs/demo.*``, the
-package's ``results/eval_tiny.json``) are theirs to refresh. A result that is not finite is never
-written.
+The outputs that ``demo`` writes when given no path (``outputs/demo.*``) are its to refresh;
+``evaluate`` writes ``outputs/eval.json`` unless told ``--out``, and replaces no file, the shipped
+results included, without ``--overwrite``. A result that is not finite is never written.
 """
 
 from __future__ import annotations
@@ -347,10 +347,9 @@ _RESULTS_MARKERS = ("<!-- results:start -->", "<!-- results:end -->")
 
 def cmd_evaluate(args) -> dict:
     from .evaluate import evaluate, results_table, save_result, write_between_markers
-    from .resources import results_path
 
-    out = Path(args.out) if args.out is not None else results_path("eval_tiny.json")
-    overwrite = args.overwrite or args.out is None     # the package's own result is evaluate's to refresh
+    out = Path(args.out) if args.out is not None else Path("outputs") / "eval.json"
+    overwrite = args.overwrite                      # the shipped results are replaced only when told
     _out_file(out, overwrite)
     if args.readme:
         readme = Path(args.readme)
@@ -474,8 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("evaluate", help="FGD / BC / Diversity / jitter on the synthetic test split")
     e.add_argument("--out", default=None,
-                   help="result JSON (default: the package's results/eval_tiny.json, refreshed each run)")
-    e.add_argument("--overwrite", action="store_true", help="replace the --out given")
+                   help="result JSON (default: outputs/eval.json; the shipped results are "
+                        "diffgesture_lite/results/eval_tiny.json)")
+    e.add_argument("--overwrite", action="store_true", help="replace the result JSON if it exists")
     e.add_argument("--readme", default=None, help="README to update between <!-- results --> markers")
     _add_sampling(e)
     e.set_defaults(func=cmd_evaluate)

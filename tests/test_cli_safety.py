@@ -557,3 +557,22 @@ def test_the_readme_states_the_ranges_and_the_overwrite_rule():
         stated = f"`--{name.replace('_', '-')}` {lo}..{hi}"
         assert stated in para, f"the README's paragraph of the CLI's promise must state {stated} (sampling.RANGES)"
     assert "--overwrite" in para and "temporary" in para
+
+
+def test_evaluate_writes_into_outputs_and_never_replaces_the_shipped_results(tmp_path, capsys, monkeypatch):
+    """Given no --out, evaluate writes outputs/eval.json of the working folder, not the package's
+    results/eval_tiny.json (which notebooks and the targets read), and replaces nothing unasked."""
+    from diffgesture_lite import evaluate
+
+    shipped_path = results_path("eval_tiny.json")
+    before = shipped_path.read_bytes()
+    shipped = json.loads(before)
+    monkeypatch.setattr(evaluate, "evaluate", lambda model, sampling=None: shipped)   # no sampling
+    monkeypatch.chdir(tmp_path)
+    assert main(["evaluate"]) == 0
+    assert (tmp_path / "outputs" / "eval.json").is_file() and shipped_path.read_bytes() == before
+    capsys.readouterr()
+    assert main(["evaluate"]) == 2                      # a second run does not replace the first
+    assert "--overwrite" in capsys.readouterr().err
+    assert main(["evaluate", "--overwrite"]) == 0 and shipped_path.read_bytes() == before
+    assert main(["evaluate", "--out", str(shipped_path)]) == 2 and shipped_path.read_bytes() == before
