@@ -5,7 +5,8 @@ and 1D-Conv alternatives. All three take the same inputs and give the same outpu
     time     (B,)               the time input: beta_t in the paper (the network sees beta_t,
                                 not t), or t itself with ``time_embedding="sinusoidal"``
     context  (B, N, ctx_dim)    [seed poses, indicator, audio feature, (text), (speaker)]
-    -> out   (B, N, pose_dim)   the prediction: eps (the paper) or x0 (``prediction="x0"``)
+    -> out   (B, N, pose_dim)   the prediction: eps (the paper), x0 (``prediction="x0"``) or
+                                v = sqrt(alphabar_t) eps - sqrt(1 - alphabar_t) x0 (``prediction="v"``)
 
 and build the per-frame input ``[x_t, time embedding, context]`` of width ``dim_input`` the same
 way (:func:`denoiser_input`). The paper's time embedding is ``[beta_t, sin beta_t, cos beta_t]``;

@@ -270,8 +270,10 @@ class DiffGesture(nn.Module):
         sampling (the authors' quadratic ramp, t0 = min(25, T)), the config's guidance (1.15).
         ``generator`` overrides ``seed``. ``unconditional`` samples from the null context alone
         (a control). The model runs in eval mode during sampling. With ``return_trajectory``
-        returns ``(x_0, trajectory)`` as :func:`~diffgesture_lite.diffusion.ddpm_sample` does
-        (DDIM and DPM-Solver++: only the steps they visit).
+        returns ``(x_0, trajectory)``: with DDPM the trajectory (T+1, B, N, C) is indexed by t, as
+        :func:`~diffgesture_lite.diffusion.ddpm_sample` returns it; with DDIM and DPM-Solver++ it
+        holds only the steps they visit (x_0 first, x_T last), one entry per visited step, not
+        indexed by t.
         ``x_T`` (B, N, C) lives in the model's diffusion space (see ``normalize``); the sample
         and the trajectory come back scaled to mean-subtracted poses.
         """
