@@ -49,18 +49,31 @@ def _user_input(what: str, fn, *args, **kwargs):
         raise UsageError(f"{what}: {msg}" if what else msg) from None
 
 
-def _positive(kind, most=None):
-    """An argparse type: a positive finite ``kind``, at most ``most`` if given."""
+def _positive(kind, most=None, least=None):
+    """An argparse type: a positive finite ``kind``, at most ``most`` and at least ``least`` if given."""
     def parse(s):
         try:
             v = kind(s)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a {kind.__name__}, got {s!r}") from None
-        if not 0 < v < float("inf") or (most is not None and v > most):
-            bound = f"number in (0, {most:g}]" if most is not None else "positive finite number"
+        low_ok = 0 < v if least is None else least <= v
+        if not (low_ok and v < float("inf")) or (most is not None and v > most):
+            low = "(0" if least is None else f"[{least:.3f}"
+            bound = f"number in {low}, {most:g}]" if most is not None else "positive finite number"
             raise argparse.ArgumentTypeError(f"expected a {bound}, got {s}")
         return v
     return parse
+
+
+def _index(s):
+    """An argparse type: a whole number >= 0 (an index)."""
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {s!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {s}")
+    return v
 
 
 def _seed(s):
@@ -315,7 +328,7 @@ def cmd_demo(args) -> dict:
     model = _load(args.model)
     sampling = _sampling(args, model)
     sk = model.cfg.skeleton
-    talk = _user_input("--talk", make_talk, args.talk, "test", sk, seconds=args.seconds)
+    talk = make_talk(args.talk, "test", sk, seconds=args.seconds)   # its values were checked by argparse
     audio = talk.audio[: int(talk.seconds * SR)]
     dirs, seconds = _generate(model, audio, sampling)
     mc = train_mean_change(sk)
@@ -441,6 +454,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .clip import FPS, N_POSES
     from .config import BACKBONES, PRESETS
     from .data import VOICES
     from .longseq import WINDOW_MODES
@@ -455,8 +469,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out-dir", default=None,
                    help="folder for demo.gif, demo.npz and demo.json (default: outputs, refreshed each run)")
     d.add_argument("--overwrite", action="store_true", help="replace demo.* in the --out-dir given")
-    d.add_argument("--talk", type=int, default=0, help="index of the synthetic test talk")
-    d.add_argument("--seconds", type=_positive(float, 600), default=8.0, help="length of the talk, up to 600 s")
+    d.add_argument("--talk", type=_index, default=0, help="index of the synthetic test talk (0, 1, ...)")
+    d.add_argument("--seconds", type=_positive(float, 600, least=N_POSES / FPS), default=8.0,
+                   help="length of the talk, from one clip (34 frames at 15 fps) up to 600 s")
     _add_sampling(d)
     d.set_defaults(func=cmd_demo)
 

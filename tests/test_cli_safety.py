@@ -576,3 +576,23 @@ def test_evaluate_writes_into_outputs_and_never_replaces_the_shipped_results(tmp
     assert "--overwrite" in capsys.readouterr().err
     assert main(["evaluate", "--overwrite"]) == 0 and shipped_path.read_bytes() == before
     assert main(["evaluate", "--out", str(shipped_path)]) == 2 and shipped_path.read_bytes() == before
+
+
+def test_demo_talk_and_seconds_are_checked_before_any_work(capsys, monkeypatch):
+    """A bad --talk or --seconds is the user's mistake (exit 2, one line) from argparse; a
+    ValueError inside make_talk is then a bug, shown with its traceback, not a usage line."""
+    from diffgesture_lite import data
+
+    for argv, says in ((["demo", "--talk", "-1"], ">= 0"), (["demo", "--seconds", "1"], "[2.267")):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert e.value.code == 2 and len(err) == 1 and says in err[0], (argv, err)
+
+    def broken(*a, **k):
+        raise ValueError("a bug inside make_talk")
+
+    monkeypatch.setattr(data, "make_talk", broken)
+    monkeypatch.setattr("diffgesture_lite.__main__._out_file", lambda *a, **k: None)
+    with pytest.raises(ValueError, match="a bug inside make_talk"):
+        main(["demo", "--out", "unused"])
