@@ -19,8 +19,8 @@ import numbers
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
+from .checks import check_guidance
 from .clip import N_POSES, N_PRE_POSES
-from .sampling import check_guidance
 from .skeleton import SKELETONS
 
 __all__ = ["ModelConfig", "preset", "PRESETS", "BACKBONES", "PREDICTIONS", "TIME_EMBEDDINGS", "COURSE_RECIPE",

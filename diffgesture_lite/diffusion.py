@@ -31,7 +31,7 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-from .sampling import check_ddim_steps, check_dpmpp_steps, check_eta
+from .checks import check_ddim_steps, check_dpmpp_steps, check_eta
 from .stabilizer import NoiseStrategy, make_strategy
 
 __all__ = ["extract", "VarianceSchedule", "q_sample", "p_sample", "ddpm_sample", "ddim_sample", "ddim_timesteps",

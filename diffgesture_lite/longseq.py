@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .checks import AudioError
 from .clip import AUDIO_LEN, FPS, N_POSES, N_PRE_POSES, SR
 from .diffusion import ddim_sample, ddpm_sample, dpmpp_sample
 from .sampling import SamplingConfig
@@ -105,7 +106,7 @@ def load_audio(path: str | Path) -> np.ndarray:
     if not path.is_file():
         raise FileNotFoundError(f"no audio file at {path}")
     if path.stat().st_size == 0:
-        raise ValueError(f"{path} is empty (0 bytes); expected {AUDIO_EXPECTED}")
+        raise AudioError(f"{path} is empty (0 bytes); expected {AUDIO_EXPECTED}")
     with warnings.catch_warnings():
         # librosa warns (audioread deprecated, resampling notes) on its way; the errors below say
         # all the user needs
@@ -117,7 +118,7 @@ def load_audio(path: str | Path) -> np.ndarray:
             reason = getattr(e, "error_string", "") or str(e) or type(e).__name__
             y = _load_audioread(path, reason)
         except Exception as e:  # libsndfile opened it, but its data are broken
-            raise ValueError(f"cannot read {path} as audio: {_reason(e)}; expected {AUDIO_EXPECTED}") from e
+            raise AudioError(f"cannot read {path} as audio: {_reason(e)}; expected {AUDIO_EXPECTED}") from e
     return check_audio(y, f"audio in {path}")
 
 
@@ -144,7 +145,7 @@ def _load_audioread(path: Path, reason: str) -> np.ndarray:
         except Exception as e:  # each decoder raises its own types for a file it does not read
             tried.append(f"{backend.__module__.rsplit('.', 1)[-1]}: {_reason(e)}")
     also = f"; audioread's decoders: {'; '.join(tried)}" if tried else " (no other decoder, such as ffmpeg, is installed)"
-    raise ValueError(f"cannot read {path} as audio: libsndfile says {reason.rstrip('.')}{also}; "
+    raise AudioError(f"cannot read {path} as audio: libsndfile says {reason.rstrip('.')}{also}; "
                      f"expected {AUDIO_EXPECTED}")
 
 

@@ -25,12 +25,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .checks import check_guidance
 from .config import ModelConfig
 from .context import SpeakerEncoder, TextEncoder
 from .denoiser import build_denoiser
 from .diffusion import VarianceSchedule, ddim_sample, ddpm_sample, dpmpp_sample, extract, q_sample
 from .encoder import WavEncoder
-from .sampling import SAMPLERS, SamplingConfig, check_guidance
+from .sampling import SAMPLERS, SamplingConfig
 from .skeleton import normalize_dirs
 
 __all__ = ["DiffGesture", "SAMPLERS"]  # SAMPLERS: re-exported from .sampling

@@ -25,14 +25,15 @@ benchmarks all take a SamplingConfig (or its fields as keywords, validated throu
 
 The defaults are the paper's sampler, the one the shipped model is evaluated with: DDPM over
 all T = 500 steps, smooth sampling with the authors' quadratic ramp and t0 = 25, guidance 1.15,
-eta 0 (unused by DDPM). DDIM-50 is the fast choice (``benchmarks/stabilizer_effect``: 10x faster,
-FGD within 3 % at eta 0 and 10 % at eta 1 with the shipped model; with the paper-recipe model
-deterministic DDIM amplified its errors at small t). DPM-Solver++ (``"dpmpp"``) is the
+eta 0 (unused by DDPM). DDIM-50 is the fast choice (``benchmarks/stabilizer_effect`` measures it
+against DDPM-500; the README's benchmark table gives the numbers). DPM-Solver++ (``"dpmpp"``) is the
 few-step choice: a second-order solver of the same ODE that deterministic DDIM solves to first
 order (``benchmarks/dpmpp`` measures it against DDPM-500 and against DDIM over all T steps).
 
 Every number has a sane range, :data:`RANGES` (inclusive bounds; ``"T"`` is the model's number of
-diffusion steps), checked here and nowhere else; the command line and the README quote it:
+diffusion steps), checked by the validators of :mod:`~diffgesture_lite.checks` (re-exported here)
+and nowhere else, each raising a :class:`~diffgesture_lite.checks.SettingError`; the command line
+and the README quote the ranges:
 
 ================  ==============  ==============================================================
 ``t0``            0 .. T          the stabilizer acts on the steps t <= t0 of the T there are
@@ -57,13 +58,20 @@ their ranges: NaN and infinities are rejected) and against a model by
 
 from __future__ import annotations
 
-import math
-import numbers
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
 
 import torch
 
+from .checks import (
+    RANGES,
+    SettingError,
+    check_ddim_steps,
+    check_dpmpp_steps,
+    check_eta,
+    check_guidance,
+    check_seed,
+)
 from .stabilizer import (
     AUTHORS_RAMP,
     AUTHORS_T0,
@@ -75,79 +83,14 @@ from .stabilizer import (
     make_strategy,
 )
 
-__all__ = ["SamplingConfig", "SAMPLERS", "STRATEGIES", "RAMPS", "RANGES", "check_guidance", "check_eta",
-           "check_ddim_steps", "check_dpmpp_steps", "check_seed"]
+__all__ = ["SamplingConfig", "SAMPLERS", "STRATEGIES", "RAMPS", "RANGES", "SettingError", "check_guidance",
+           "check_eta", "check_ddim_steps", "check_dpmpp_steps", "check_seed"]
 
 SAMPLERS = ("ddpm", "ddim", "dpmpp")
 DETERMINISTIC_SAMPLERS = ("dpmpp",)   # no noise z(t) at all: the strategy has nothing to shape
 
-# the sane range of every number (inclusive); "T" = the model's diffusion steps (module docstring)
-RANGES: dict[str, tuple] = {"t0": (0, "T"), "guidance": (0.0, 10.0), "ddim_steps": (1, "T"), "eta": (0.0, 1.0),
-                            "dpmpp_steps": (1, "T"), "seed": (0, 2 ** 63 - 1)}
-
 # old keyword -> its name now, so that a renamed keyword gets a helpful error
 RENAMED = {"noise": "strategy", "schedule": "ramp", "steps": "ddim_steps"}
-
-
-# ----------------------------------------------------------------------------------------------
-# validators: each setting is checked by exactly one function
-# ----------------------------------------------------------------------------------------------
-
-
-def _real(x) -> bool:
-    return isinstance(x, numbers.Real) and not isinstance(x, bool)
-
-
-def _integer(x) -> bool:
-    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
-
-
-def _check_number(name: str, what: str, x) -> float:
-    """``x`` as a float: a finite real number within ``RANGES[name]``, or a ValueError."""
-    lo, hi = RANGES[name]
-    if not _real(x) or not math.isfinite(x) or not lo <= x <= hi:
-        raise ValueError(f"{what} must be a finite number >= {lo:g} and <= {hi:g}, got {x!r}")
-    return float(x)
-
-
-def check_guidance(guidance) -> float:
-    """The classifier-free guidance scale as a float: a finite number in ``RANGES["guidance"]``
-    (0..10), or a ValueError."""
-    return _check_number("guidance", "guidance scale", guidance)
-
-
-def check_eta(eta) -> float:
-    """DDIM's eta as a float: a finite number in ``RANGES["eta"]`` (0..1), or a ValueError."""
-    return _check_number("eta", "DDIM eta", eta)
-
-
-def _check_steps(what: str, steps, num_steps: int | None) -> int:
-    """A step count as an int: in 1..num_steps (the model's T), or >= 1 if None."""
-    if not _integer(steps) or steps < 1 or (num_steps is not None and steps > num_steps):
-        bound = f"1..{num_steps} (the model's diffusion steps T)" if num_steps is not None else ">= 1"
-        raise ValueError(f"{what} steps must be an integer in {bound}, got {steps!r}")
-    return int(steps)
-
-
-def check_ddim_steps(steps, num_steps: int | None = None) -> int:
-    """DDIM's step count as an int: in ``RANGES["ddim_steps"]`` (1..num_steps, the model's T),
-    or >= 1 if None."""
-    return _check_steps("DDIM", steps, num_steps)
-
-
-def check_dpmpp_steps(steps, num_steps: int | None = None) -> int:
-    """DPM-Solver++'s step count (its network calls) as an int: in ``RANGES["dpmpp_steps"]``
-    (1..num_steps, the model's T), or >= 1 if None."""
-    return _check_steps("DPM-Solver++", steps, num_steps)
-
-
-def check_seed(seed) -> int:
-    """A seed as an int: an integer in ``RANGES["seed"]`` (0..2**63 - 1, a signed 64-bit integer
-    that every generator of the package takes), or a ValueError."""
-    lo, hi = RANGES["seed"]
-    if not _integer(seed) or not lo <= seed <= hi:
-        raise ValueError(f"seed must be an integer >= {lo} and <= 2**63 - 1 (a 64-bit generator seed), got {seed!r}")
-    return int(seed)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -172,10 +115,10 @@ class SamplingConfig:
     def __post_init__(self):
         s = self.strategy
         if not isinstance(s, NoiseStrategy) and (not isinstance(s, str) or s not in STRATEGIES):
-            raise ValueError(f"unknown noise strategy {s!r}; expected one of {STRATEGIES} or a NoiseStrategy")
+            raise SettingError(f"unknown noise strategy {s!r}; expected one of {STRATEGIES} or a NoiseStrategy")
         check_ramp(self.ramp)
         if self.sampler not in SAMPLERS:
-            raise ValueError(f"unknown sampler {self.sampler!r}; expected one of {SAMPLERS}")
+            raise SettingError(f"unknown sampler {self.sampler!r}; expected one of {SAMPLERS}")
         norm = {"ddim_steps": check_ddim_steps(self.ddim_steps), "eta": check_eta(self.eta),
                 "dpmpp_steps": check_dpmpp_steps(self.dpmpp_steps), "seed": check_seed(self.seed)}
         if self.t0 is not None:
@@ -196,7 +139,7 @@ class SamplingConfig:
         unknown = sorted(set(changes) - set(self.field_names()))
         if unknown:
             hints = [f"{k!r} is now {RENAMED[k]!r}" for k in unknown if k in RENAMED]
-            raise ValueError(f"unknown sampling setting(s) {unknown}; expected {list(self.field_names())}"
+            raise SettingError(f"unknown sampling setting(s) {unknown}; expected {list(self.field_names())}"
                              + (f" ({'; '.join(hints)})" if hints else ""))
         return replace(self, **changes) if changes else self
 
@@ -204,7 +147,7 @@ class SamplingConfig:
     def build(cls, sampling: SamplingConfig | None = None, **overrides) -> SamplingConfig:
         """``sampling`` (default: the defaults) with keyword ``overrides``, validated."""
         if sampling is not None and not isinstance(sampling, SamplingConfig):
-            raise ValueError(f"sampling must be a SamplingConfig, got {type(sampling).__name__}")
+            raise SettingError(f"sampling must be a SamplingConfig, got {type(sampling).__name__}")
         return (sampling or cls()).replace(**overrides)
 
     # -------------------------------------------------------------------------- against a model

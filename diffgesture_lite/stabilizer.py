@@ -34,6 +34,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from .checks import SettingError
 from .clip import N_POSES
 
 __all__ = ["NoiseStrategy", "Naive", "Constant", "Thresholding", "Smooth", "RAMPS", "make_strategy",
@@ -149,7 +150,7 @@ def check_t0(t0, num_steps: int | None = None) -> int:
     if isinstance(t0, (bool, np.bool_)) or not isinstance(t0, (int, np.integer)) or t0 < 0 \
             or (num_steps is not None and t0 > num_steps):
         bound = f"0..{num_steps} (the model's diffusion steps T)" if num_steps is not None else ">= 0"
-        raise ValueError(f"t0 must be an integer in {bound}, got {t0!r}")
+        raise SettingError(f"t0 must be an integer in {bound}, got {t0!r}")
     return int(t0)
 
 
@@ -196,11 +197,11 @@ def check_ramp(ramp) -> tuple[str, Callable]:
     """(name, function) of a ramp given by name or as a callable, or a ValueError."""
     if isinstance(ramp, str):
         if ramp not in RAMPS:
-            raise ValueError(f"unknown smooth-sampling ramp {ramp!r}; expected one of {sorted(RAMPS)} or a callable")
+            raise SettingError(f"unknown smooth-sampling ramp {ramp!r}; expected one of {sorted(RAMPS)} or a callable")
         return ramp, RAMPS[ramp]
     if callable(ramp):
         return getattr(ramp, "__name__", "custom"), ramp
-    raise ValueError(f"ramp must be a name in {sorted(RAMPS)} or a callable f(t, t0), got {ramp!r}")
+    raise SettingError(f"ramp must be a name in {sorted(RAMPS)} or a callable f(t, t0), got {ramp!r}")
 
 
 STRATEGIES = ("naive", "constant", "thresholding", "smooth")

@@ -261,12 +261,12 @@ def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
-@pytest.mark.parametrize("package, top_level_only", [("benchmarks", False), ("diffgesture_lite", True)])
-def test_no_import_cycles(package, top_level_only):
-    """No cycle among the modules of benchmarks/ (counting imports inside functions too) or of the
-    package (module-level imports)."""
+@pytest.mark.parametrize("package", ["benchmarks", "diffgesture_lite"])
+def test_no_import_cycles(package):
+    """No cycle among the modules of benchmarks/ or of the package, counting imports inside
+    functions too (a circle hidden in a function is still a circle)."""
     files = {p.stem: p for p in (ROOT / package).glob("*.py") if p.stem != "__main__"}
-    graph = {name: _local_imports(p, package, top_level_only) & set(files) - {name} for name, p in files.items()}
+    graph = {name: _local_imports(p, package, False) & set(files) - {name} for name, p in files.items()}
     graph.pop("__init__", None)
     assert _cycle(graph) is None, _cycle(graph)
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]    # the check can fail
