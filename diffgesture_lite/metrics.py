@@ -26,7 +26,7 @@ from torch import nn
 
 from .clip import FPS, N_POSES, SR
 from .resources import DEFAULT_AE_PATH
-from .skeleton import Skeleton, dirs_to_joints, get_skeleton
+from .skeleton import Skeleton, dirs_to_joints, get_skeleton, normalize_dirs
 
 __all__ = ["PoseAutoEncoder", "train_pose_autoencoder", "save_feature_extractor", "load_feature_extractor",
            "DEFAULT_AE_PATH", "frechet_distance", "fgd", "angle_change", "mean_angle_change",
@@ -199,15 +199,23 @@ def mean_angle_change(dirs, skeleton: Skeleton | str = "ted_gesture") -> np.ndar
 
 @functools.lru_cache(maxsize=4)
 def _train_mean_change(skeleton_name: str, seed: int) -> np.ndarray:
-    from .data import SyntheticCoSpeech
+    from .data import DEFAULT_TALKS, STRIDE, make_talk, train_mean_dir
 
-    tr = SyntheticCoSpeech("train", skeleton_name, seed=seed)
-    return mean_angle_change(tr.dirs(tr.poses).numpy(), skeleton_name)
+    # the windows of SyntheticCoSpeech("train") as its .dirs(.poses) gives them, without their
+    # audio (the motion of a talk does not depend on it): 50x faster than building the split
+    sk = get_skeleton(skeleton_name)
+    mean = train_mean_dir(sk, seed)                                              # (C,)
+    windows = []
+    for i in range(DEFAULT_TALKS["train"]):
+        d = make_talk(i, "train", sk, seed=seed, with_audio=False).dirs          # (T, C)
+        windows += [d[s:s + N_POSES] for s in range(0, len(d) - N_POSES + 1, STRIDE)]
+    poses = torch.from_numpy(np.stack(windows)) - mean                           # (W, 34, C) model space
+    return mean_angle_change(normalize_dirs(poses + mean, sk).numpy(), skeleton_name)
 
 
 def train_mean_change(skeleton: Skeleton | str = "ted_gesture", seed: int = 0) -> np.ndarray:
     """BC's normaliser for the synthetic talks: the mean angle change per bone pair on the
-    training split (n_pairs,), computed once per (skeleton, seed) and cached (~2 s)."""
+    training split (n_pairs,), computed once per (skeleton, seed) and cached (~0.1 s)."""
     return _train_mean_change(get_skeleton(skeleton).name, int(seed)).copy()
 
 
@@ -233,13 +241,18 @@ def motion_beats(dirs, mean_change, skeleton: Skeleton | str = "ted_gesture", th
 
 
 def audio_beats(audio, sr: int = SR) -> list:
-    """librosa onset times (s) of each clip: (W, S) or (S,) -> list of arrays."""
-    import librosa
+    """librosa's onset times (s) of each clip: (W, S) or (S,) -> list of arrays.
+
+    The onsets of ``librosa.onset.onset_detect(y=clip, sr=sr, units="time")``, computed by
+    :func:`~diffgesture_lite.onsets.onset_detect` (the same detector in numpy, without librosa's
+    numba compilation; tests/test_onsets.py checks them equal).
+    """
+    from .onsets import onset_detect
 
     a = _np(audio).astype(np.float32)
     if a.ndim == 1:
         a = a[None]
-    return [librosa.onset.onset_detect(y=row, sr=sr, units="time") for row in a]
+    return [onset_detect(row, sr) for row in a]
 
 
 def beat_consistency(dirs, mean_change, audio=None, onsets=None, skeleton: Skeleton | str = "ted_gesture",

@@ -15,8 +15,10 @@ from diffgesture_lite.metrics import (
     frechet_distance,
     jitter,
     load_feature_extractor,
+    mean_angle_change,
     motion_beats,
     save_feature_extractor,
+    train_mean_change,
     train_pose_autoencoder,
 )
 from diffgesture_lite.skeleton import TED_GESTURE, joints_to_dirs
@@ -229,3 +231,11 @@ def test_evaluate_a_model_on_cuda():
     ds = SyntheticCoSpeech("test", n_talks=2, talk_seconds=6.0)
     model = DiffGesture(preset("tiny", diffusion_steps=8)).to("cuda")
     assert sample_split(model, ds, seed=0).device.type == "cpu"
+
+
+def test_train_mean_change_is_the_training_splits_without_building_it(train_split):
+    """BC's normaliser from the training talks' motion alone equals the one of the whole split's
+    windows (train_split.dirs(train_split.poses)), to the bit."""
+    want = mean_angle_change(train_split.dirs(train_split.poses).numpy(), "ted_gesture")
+    np.testing.assert_array_equal(train_mean_change("ted_gesture"), want)
+    assert want.shape == (len(TED_GESTURE.bc_bone_pairs),) and (want > 0).all()
