@@ -4,7 +4,8 @@ Each control is one field of :class:`~diffgesture_lite.sampling.SamplingConfig`,
 the sampler of supplementary Section A.1: the noise strategy z(t) of the Diffusion Gesture
 Stabilizer (``naive``, ``constant``, ``thresholding``, ``smooth`` with its ramp) and its ``t0``,
 the classifier-free guidance scale s (Section B), the sampler (the paper's DDPM over all T steps,
-or DDIM with ``ddim_steps`` steps and ``eta``) and the seed; plus the audio: a window of the
+DDIM with ``ddim_steps`` steps and ``eta``, or DPM-Solver++ with ``dpmpp_steps``) and the seed;
+plus the audio: a window of the
 synthetic test split (with its ground-truth gestures) or an uploaded audio file. The controls
 start at the same defaults as :meth:`DiffGesture.sample` and the command line (the paper's
 DDPM-500 with smooth sampling). The UI shows the generated skeleton beside the ground truth, an
@@ -32,15 +33,21 @@ from __future__ import annotations
 import contextlib
 import html
 import math
+import time
 
 import numpy as np
 
 from .clip import FPS, SR
 from .data import SyntheticCoSpeech
 from .explore import (
+    CorrelationPlot,
+    StillFrames,
+    animation_gif,
     animation_html,
     clip_metrics,
+    figure_png,
     generate_clip,
+    gif_html,
     model_mean_dir,
     noise_correlation,
     noise_correlation_figure,
@@ -55,7 +62,8 @@ from .upload import decode_upload, fit_clip, upload_entry
 __all__ = ["SAMPLING_SETTINGS", "UI_DEFAULTS", "default_settings", "Explorer", "build_explorer",
            # the plain functions the widget calls, re-exported for the notebook
            "train_mean_change", "generate_clip", "clip_metrics", "noise_correlation", "noise_correlation_figure",
-           "render_clip", "animation_html", "fit_clip", "decode_upload", "model_mean_dir"]
+           "render_clip", "animation_html", "animation_gif", "gif_html", "figure_png", "fit_clip", "decode_upload",
+           "model_mean_dir"]
 
 SAMPLING_SETTINGS = SamplingConfig.field_names()   # one control per SamplingConfig field
 # the UI's own settings: where the audio comes from and what to show
@@ -96,9 +104,10 @@ class Explorer:
         self.n_noise_samples = int(n_noise_samples)
         T = self.model.schedule.num_steps
         # the same defaults as DiffGesture.sample and the command line, resolved for this model;
-        # the DDIM slider starts at the default step count or T if that is smaller
+        # the DDIM and DPM-Solver++ sliders start at the default step counts or T if that is smaller
         default = self.model.resolve_sampling()
-        self.settings = default_settings(default.replace(ddim_steps=min(default.ddim_steps, T)))
+        self.settings = default_settings(default.replace(ddim_steps=min(default.ddim_steps, T),
+                                                         dpmpp_steps=min(default.dpmpp_steps, T)))
         self._check_keys(settings)
         self.settings.update(settings)
         self.upload_audio: np.ndarray | None = None
@@ -111,6 +120,7 @@ class Explorer:
         self.upload_widget = None
         self.status = None
         self._hold = False
+        self._views: dict = {}                  # figures kept for redrawing (Explorer._view)
 
     # -------------------------------------------------------------------------- pure work
 
@@ -216,24 +226,56 @@ class Explorer:
                 f"<table><tr><th></th><th>BC</th><th>motion beats</th><th>acceleration</th><th>jerk</th></tr>"
                 f"{rows}</table>BC over {len(result['onsets'])} audio onsets (librosa).")
 
-    def show(self, result: dict) -> None:
-        """Display one result (inside the interactive's output area)."""
-        import matplotlib.pyplot as plt
-        from IPython.display import HTML, Audio, display
+    def render(self, result: dict):
+        """What the output area shows for one result, one display object at a time (a generator,
+        so that :meth:`show` displays each as soon as it is drawn): the summary, the audio, the
+        animation (a GIF, :func:`animation_gif`) or the still frames, and the sigma_a1(t)^2 curve."""
+        from IPython.display import HTML, Audio, Image
 
         s = result["settings"]
-        display(HTML(self.summary_html(result)))
-        display(Audio(result["audio"], rate=SR))
-        kw = dict(skeleton=self.skeleton, truth=result["truth"], audio=result["audio"], onsets=result["onsets"])
+        yield HTML(self.summary_html(result))
+        yield Audio(result["audio"], rate=SR)
         if s["animate"]:
-            display(HTML(animation_html(render_clip(result["dirs"], kind="animation", **kw))))
+            yield HTML(gif_html(self.animation(result)))
         else:
-            fig = render_clip(result["dirs"], kind="still", mean_change=self.mean_change, **kw)
-            display(fig)
-            plt.close(fig)
-        fig = noise_correlation_figure(result["strategy"], result["correlation"], used_t=result["noise_steps"])
-        display(fig)
-        plt.close(fig)
+            seqs = [result["dirs"]] + ([result["truth"][: len(result["dirs"])]] if result["truth"] is not None else [])
+            still = self._view("still", len(seqs), min(map(len, seqs)))
+            yield Image(figure_png(still.update(seqs, self.mean_change, onsets=result["onsets"]).fig), format="png")
+        curve = self._view("correlation", self.model.schedule.num_steps)
+        yield Image(figure_png(curve.update(result["strategy"], result["correlation"], result["noise_steps"]).fig),
+                    format="png")
+
+    def animation(self, result: dict) -> bytes:
+        """The result's skeleton animation (beside the ground truth, over the audio) as GIF bytes."""
+        dirs, truth = result["dirs"], result["truth"]
+        truth = None if truth is None else truth[: len(dirs)]
+        return animation_gif(dirs, skeleton=self.skeleton, truth=truth, audio=result["audio"], onsets=result["onsets"],
+                             view=self._view("animation", 1 + (truth is not None)))
+
+    def _view(self, kind: str, *size):
+        """The figure of ``kind`` the explorer keeps for redrawing (made once per size): ``still``
+        (n sequences, T frames), ``animation`` (n sequences) or ``correlation`` (T steps)."""
+        key = (kind, *size)
+        if key not in self._views:
+            from .skeleton import SkeletonAnimation, agg_figure
+
+            if kind == "still":
+                n, T = size
+                self._views[key] = StillFrames(agg_figure(StillFrames.figsize(n)), n, T, self.skeleton)
+            elif kind == "animation":
+                (n,) = size
+                self._views[key] = SkeletonAnimation(agg_figure(SkeletonAnimation.figsize(n, True), dpi=72), n,
+                                                     self.skeleton, FPS, ["generated", "ground truth"][:n], audio=True)
+            else:
+                self._views[key] = CorrelationPlot(size[0], fig=agg_figure((6.0, 2.8)))
+        return self._views[key]
+
+    def show(self, result: dict) -> None:
+        """Display one result (inside the interactive's output area): :meth:`render`'s objects."""
+        from IPython.display import display
+
+        for obj in self.render(result):
+            display(obj)
 
     # -------------------------------------------------------------------------- widget
 
@@ -247,6 +289,7 @@ class Explorer:
         if self._hold:
             return None
         self.result = None
+        t = time.perf_counter()
         try:
             result = self.update(**settings)
             self.show(result)
@@ -258,9 +301,15 @@ class Explorer:
             self.last_error = e
             self._set_status(f"{type(e).__name__}: {e}", error=True)
             raise
-        T = self.model.schedule.num_steps
-        self._set_status(f"{result['label']}: {result['sampling'].describe(T)}, sampled in {result['seconds']:.2f} s")
+        self._set_status(self.status_text(result, time.perf_counter() - t))
         return None
+
+    def status_text(self, result: dict, answered: float | None = None) -> str:
+        """The status line after a valid update: the clip, the sampler, the seconds it sampled and
+        (``answered``) the seconds the whole answer took here, drawing included."""
+        T = self.model.schedule.num_steps
+        took = "" if answered is None else f", answered in {answered:.2f} s"
+        return f"{result['label']}: {result['sampling'].describe(T)}, sampled in {result['seconds']:.2f} s{took}"
 
     def _set_status(self, text: str, error: bool = False) -> None:
         if self.status is not None:
@@ -295,6 +344,7 @@ class Explorer:
                                        style=style),
             "ddim_steps": W.IntSlider(value=s["ddim_steps"], min=1, max=T, description="DDIM steps", **slider),
             "eta": W.FloatSlider(value=s["eta"], min=0.0, max=1.0, step=0.1, description="DDIM eta", **slider),
+            "dpmpp_steps": W.IntSlider(value=s["dpmpp_steps"], min=1, max=T, description="DPM++ steps", **slider),
             "seed": W.BoundedIntText(value=s["seed"], min=0, max=2 ** 31 - 1, description="seed", style=style,
                                      layout=lay),
             "source": W.ToggleButtons(options=[("test clip", "test"), ("upload", "upload")], value=s["source"],
@@ -302,7 +352,7 @@ class Explorer:
             "window": W.IntSlider(value=s["window"], min=0, max=len(self.test) - 1, description="test window",
                                   **slider),
             "long_audio": W.Checkbox(value=s["long_audio"], description="whole upload (long sequence)", **box),
-            "animate": W.Checkbox(value=s["animate"], description="animate (slower)", **box),
+            "animate": W.Checkbox(value=s["animate"], description="animate", **box),
             "empirical": W.Checkbox(value=s["empirical"], description="measure noise correlation", **box),
         }
 
@@ -311,6 +361,7 @@ class Explorer:
             c["ramp"].disabled = strat != "smooth"
             c["t0"].disabled = strat in ("naive", "constant")
             c["ddim_steps"].disabled = c["eta"].disabled = not ddim
+            c["dpmpp_steps"].disabled = c["sampler"].value != "dpmpp"
             c["window"].disabled = c["source"].value != "test"
             c["long_audio"].disabled = c["source"].value != "upload"
 

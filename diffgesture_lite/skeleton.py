@@ -13,7 +13,9 @@ Everything here is batched over any leading dimensions and accepts numpy arrays 
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -31,6 +33,10 @@ __all__ = [
     "draw_pose",
     "draw_sequence",
     "animate",
+    "SkeletonAnimation",
+    "agg_figure",
+    "animation_frames",
+    "write_gif",
     "save_gif",
 ]
 
@@ -320,61 +326,181 @@ def draw_sequence(joints, skeleton: Skeleton | str = TED_GESTURE, frames=None, v
     return axes
 
 
+class SkeletonAnimation:
+    """The figure of :func:`animate`, kept for redrawing: joint sequences side by side, with the
+    waveform, its onsets and a cursor under them when there is audio.
+
+    ``fig`` is any matplotlib figure; :meth:`set_clip` puts a clip's sequences (each (T, n_joints,
+    3)), audio and onsets on it, :meth:`update` moves the bones and the cursor to frame f and
+    returns the artists it moved (the only things that move), and :meth:`frames` draws them all by
+    blitting. One figure serves every clip with the same number of sequences, titles and audio
+    or none: the layout is computed once.
+    """
+
+    def __init__(self, fig, n_sequences: int, skeleton: Skeleton | str = TED_GESTURE, fps: int = 15, titles=None,
+                 audio: bool = False, sr: int = 16000):
+        self.fig, self.sk, self.fps, self.sr = fig, get_skeleton(skeleton), fps, sr
+        self.n, self.titles, self.has_audio = n_sequences, tuple(titles) if titles else None, bool(audio)
+        rows = 2 if audio else 1
+        grid = fig.add_gridspec(rows, n_sequences, height_ratios=[3, 1] if rows == 2 else [1])
+        self.lines = []
+        rest = np.zeros((self.sk.n_joints, 3))
+        for k in range(n_sequences):
+            ax = fig.add_subplot(grid[0, k])
+            self.lines.append(draw_pose(rest, self.sk, ax=ax, title=titles[k] if titles else None))
+        self.cursor = self.wave = self.onsets = None
+        if audio:
+            from matplotlib.collections import LineCollection
+
+            self.axw = axw = fig.add_subplot(grid[1, :])
+            (self.wave,) = axw.plot([], [], lw=0.4, color="0.4")
+            self.onsets = LineCollection([], colors="tab:orange", linewidths=0.8, transform=axw.get_xaxis_transform())
+            axw.add_collection(self.onsets)
+            axw.set_yticks([])
+            axw.set_xlabel("time (s)")
+            self.cursor = axw.axvline(0, color="k", lw=1.2)
+        self._laid_out = False
+        self.artists = [line for ls in self.lines for line in ls] + ([self.cursor] if self.cursor is not None else [])
+        self.seqs, self.T = [], 0
+
+    def set_clip(self, sequences, audio=None, onsets=None) -> SkeletonAnimation:
+        """Show these sequences (each (T, n_joints, 3)), and the waveform and onsets (s)."""
+        self.seqs = [_as_numpy(s) for s in sequences]
+        if len(self.seqs) != self.n:
+            raise ValueError(f"this animation shows {self.n} sequences, got {len(self.seqs)}")
+        self.T = min(len(s) for s in self.seqs)
+        if self.has_audio:
+            a = _as_numpy(audio)
+            self.wave.set_data(np.arange(len(a)) / self.sr, a)
+            self.axw.set_xlim(0, self.T / self.fps)
+            self.axw.set_ylim(*self._ylim(a))
+            on = np.asarray(onsets if onsets is not None else [], dtype=float)
+            self.onsets.set_segments([[(o, 0.0), (o, 1.0)] for o in on])
+        self.update(0)
+        if not self._laid_out:                       # once, with the first clip's tick labels
+            self.fig.tight_layout()
+            self._laid_out = True
+        return self
+
+    @staticmethod
+    def figsize(n_sequences: int, audio: bool) -> tuple[float, float]:
+        """The figure size :func:`animate` uses (inches)."""
+        return (2.6 * n_sequences + 0.4, 3.0 + (1.2 if audio else 0.0))
+
+    @staticmethod
+    def _ylim(a: np.ndarray) -> tuple[float, float]:
+        """What autoscaling gives a plot of ``a`` (5 % margins), or (-1, 1) for silence."""
+        lo, hi = (float(a.min()), float(a.max())) if a.size else (0.0, 0.0)
+        if hi == lo:
+            return lo - 1.0, hi + 1.0
+        pad = 0.05 * (hi - lo)
+        return lo - pad, hi + pad
+
+    def update(self, f: int) -> list:
+        for s, ls in zip(self.seqs, self.lines):
+            for (p, c, _), line in zip(self.sk.bones, ls):
+                line.set_data(s[f, [p, c], 0], s[f, [p, c], 1])
+        if self.cursor is not None:
+            self.cursor.set_xdata([f / self.fps, f / self.fps])
+        return self.artists
+
+    def frames(self) -> np.ndarray:
+        """Every frame of the clip set by :meth:`set_clip` as RGB: (T, H, W, 3) uint8.
+
+        The figure is drawn once without the bones and the cursor; each frame restores that
+        background and draws only them (matplotlib's blitting), a few milliseconds a frame instead
+        of a whole figure's drawing. The figure needs an Agg canvas (``FigureCanvasAgg``).
+        """
+        canvas = self.fig.canvas
+        for a in self.artists:
+            a.set_animated(True)                     # left out of the background
+        try:
+            canvas.draw()
+            background = canvas.copy_from_bbox(self.fig.bbox)
+            out = np.empty((self.T, *np.asarray(canvas.buffer_rgba()).shape[:2], 3), np.uint8)   # (T, H, W, 3)
+            for f in range(self.T):
+                canvas.restore_region(background)
+                for a in self.update(f):
+                    self.fig.draw_artist(a)
+                out[f] = np.asarray(canvas.buffer_rgba())[..., :3]
+        finally:
+            for a in self.artists:
+                a.set_animated(False)
+        return out
+
+
 def animate(sequences, skeleton: Skeleton | str = TED_GESTURE, fps: int = 15, titles=None,
             audio=None, sr: int = 16000, onsets=None, figsize=None):
     """A matplotlib animation of one or more joint sequences, each (T, n_joints, 3), side by side.
 
     With ``audio`` the waveform (and its ``onsets`` in seconds) runs underneath with a cursor.
-    Save it with :func:`save_gif` or show it with ``.to_jshtml()``.
+    Save it with :func:`save_gif` or show it with ``.to_jshtml()``; :func:`animation_frames` draws
+    the same figure's frames many times faster (for a GIF: :func:`write_gif`).
     """
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation
 
-    sk = get_skeleton(skeleton)
-    seqs = [_as_numpy(s) for s in (sequences if isinstance(sequences, (list, tuple)) else [sequences])]
-    T = min(len(s) for s in seqs)
-    n = len(seqs)
-    rows = 2 if audio is not None else 1
-    fig = plt.figure(figsize=figsize or (2.6 * n + 0.4, 3.0 + 1.2 * (rows - 1)))
-    grid = fig.add_gridspec(rows, n, height_ratios=[3, 1] if rows == 2 else [1])
-    axes = [fig.add_subplot(grid[0, k]) for k in range(n)]
-    lines = []
-    for k, (ax, s) in enumerate(zip(axes, seqs)):
-        lines.append(draw_pose(s[0], sk, ax=ax, title=titles[k] if titles else None))
-    cursor = None
-    if audio is not None:
-        a = _as_numpy(audio)
-        axw = fig.add_subplot(grid[1, :])
-        tt = np.arange(len(a)) / sr
-        axw.plot(tt, a, lw=0.4, color="0.4")
-        for o in (onsets if onsets is not None else []):
-            axw.axvline(o, color="tab:orange", lw=0.8)
-        axw.set_xlim(0, T / fps)
-        axw.set_yticks([])
-        axw.set_xlabel("time (s)")
-        cursor = axw.axvline(0, color="k", lw=1.2)
-    fig.tight_layout()
-
-    def update(f):
-        out = []
-        for s, ls in zip(seqs, lines):
-            for (p, c, _), line in zip(sk.bones, ls):
-                line.set_data(s[f, [p, c], 0], s[f, [p, c], 1])
-                out.append(line)
-        if cursor is not None:
-            cursor.set_xdata([f / fps, f / fps])
-            out.append(cursor)
-        return out
-
-    anim = FuncAnimation(fig, update, frames=T, interval=1000 / fps, blit=False)
+    seqs = sequences if isinstance(sequences, (list, tuple)) else [sequences]
+    fig = plt.figure(figsize=figsize or SkeletonAnimation.figsize(len(seqs), audio is not None))
+    view = SkeletonAnimation(fig, len(seqs), skeleton, fps, titles, audio is not None, sr).set_clip(seqs, audio, onsets)
+    anim = FuncAnimation(fig, view.update, frames=view.T, interval=1000 / fps, blit=False)
     plt.close(fig)
     return anim
 
 
-def save_gif(anim, path, fps: int = 15) -> str:
-    """Write a matplotlib animation as a GIF with Pillow (no ffmpeg needed); returns the path."""
-    from pathlib import Path
+def agg_figure(figsize, dpi: float | None = None):
+    """A matplotlib Figure on its own Agg canvas, outside pyplot (nothing displays or keeps it),
+    on white (an inline backend's transparent default would not survive dropping the alpha)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
+    fig = Figure(figsize=figsize, dpi=dpi, facecolor="white")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def animation_frames(sequences, skeleton: Skeleton | str = TED_GESTURE, fps: int = 15, titles=None,
+                     audio=None, sr: int = 16000, onsets=None, figsize=None, dpi: float = 100) -> np.ndarray:
+    """The frames of :func:`animate`'s figure as RGB images: (T, H, W, 3) uint8, drawn by blitting
+    (:meth:`SkeletonAnimation.frames`) on a figure outside pyplot, under any backend."""
+    seqs = sequences if isinstance(sequences, (list, tuple)) else [sequences]
+    fig = agg_figure(figsize or SkeletonAnimation.figsize(len(seqs), audio is not None), dpi)
+    view = SkeletonAnimation(fig, len(seqs), skeleton, fps, titles, audio is not None, sr)
+    return view.set_clip(seqs, audio, onsets).frames()
+
+
+def write_gif(frames, path, fps: int = 15, colors: int = 64) -> str:
+    """Write RGB frames (T, H, W, 3) uint8 as a looping GIF with Pillow; returns the path.
+
+    ``path`` may also be a binary file object. One palette of ``colors`` colours for all frames
+    (from the first, middle and last frames), so that each frame is only mapped onto it, not
+    quantised anew; Pillow's ``optimize`` then keeps the file small (about a third).
+    """
+    from PIL import Image
+
+    f = np.asarray(frames)
+    if f.ndim != 4 or f.shape[-1] != 3 or f.dtype != np.uint8 or len(f) == 0:
+        raise ValueError(f"frames must be (T, H, W, 3) uint8 with T >= 1, got {f.shape} {f.dtype}")
+    if isinstance(path, (str, os.PathLike)):
+        path = Path(path)
+        if path.suffix.lower() != ".gif":
+            raise ValueError(f"write_gif writes .gif files, got {path.name!r}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+    sample = Image.fromarray(np.concatenate([f[0], f[len(f) // 2], f[-1]]))    # (3H, W, 3)
+    palette = sample.quantize(colors=colors, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+    images = [Image.fromarray(x).quantize(palette=palette, dither=Image.Dither.NONE) for x in f]
+    delay = 10 * round(100 / fps)                     # GIF delays are in 1/100 s: 15 fps plays at 14.3
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=delay, loop=0,
+                   optimize=True)
+    return str(path) if isinstance(path, Path) else path
+
+
+def save_gif(anim, path, fps: int = 15) -> str:
+    """Write a matplotlib animation as a GIF with Pillow (no ffmpeg needed); returns the path.
+
+    It draws the whole figure for every frame; for :func:`animate`'s figure,
+    :func:`animation_frames` and :func:`write_gif` write the same GIF many times faster.
+    """
     from matplotlib.animation import PillowWriter
 
     path = Path(path)

@@ -173,6 +173,56 @@ def test_figures(test_split, mean_change):
         E.render_clip(truth, kind="gif")
 
 
+def test_animation_gif_and_figure_png(test_split, mean_change):
+    from PIL import Image
+
+    truth = test_split.dirs(test_split.poses[0]).numpy()
+    audio = test_split.audio[0].numpy()[: 5 * SR // FPS]
+    gif = E.animation_gif(truth[:5], truth=truth[1:6], audio=audio, onsets=[0.1], dpi=40)
+    with Image.open(io.BytesIO(gif)) as im:
+        assert im.format == "GIF" and im.n_frames == 5 and im.size == (224, 168)   # (5.6 x 4.2 in) at 40 dpi
+    html = E.gif_html(gif)
+    assert html.startswith('<div class="animation"><img src="data:image/gif;base64,R0lGOD')   # "GIF89a"
+    from diffgesture_lite.skeleton import agg_figure
+
+    fig = agg_figure((2.0, 1.0), dpi=50)
+    fig.subplots().plot([0, 1], [1, 0])
+    with Image.open(io.BytesIO(E.figure_png(fig))) as im:
+        assert im.format == "PNG" and im.size == (100, 50)
+
+
+def test_kept_figures_redraw_what_new_ones_draw(test_split, mean_change):
+    """The explorer keeps its figures and redraws them (StillFrames, CorrelationPlot): after another
+    clip or strategy they hold what a figure made for it holds."""
+    import matplotlib.pyplot as plt
+
+    from diffgesture_lite.skeleton import agg_figure
+
+    clips = [test_split.dirs(test_split.poses[i]).numpy() for i in (0, 50, 100)]
+    kept = E.StillFrames(agg_figure(E.StillFrames.figsize(2)), 2, 34)
+    for a, b in ((clips[0], clips[1]), (clips[2], clips[0] * 0 + clips[0][:1])):   # the second: a frozen truth
+        kept.update([a, b], mean_change, onsets=[0.3, 1.1])
+        new = E.render_clip(a, truth=b, onsets=[0.3, 1.1], kind="still", mean_change=mean_change)
+        for k_ax, n_ax in zip(kept.fig.axes, new.axes):
+            assert len(k_ax.lines) == len(n_ax.lines) or k_ax is kept.ax
+            for k_line, n_line in zip(k_ax.lines, n_ax.lines):
+                np.testing.assert_allclose(k_line.get_xydata(), n_line.get_xydata())
+            assert k_ax.get_title() == n_ax.get_title() and k_ax.get_yscale() == n_ax.get_yscale()
+        plt.close(new)
+    assert kept.fits(2, 34) and not kept.fits(1, 34) and not kept.fits(2, 75)
+    plot = E.CorrelationPlot(T50, fig=agg_figure((6.0, 2.8)))
+    for name, t0 in (("smooth", 20), ("naive", 20), ("thresholding", 5)):
+        s = make_strategy(name, t0=t0, num_steps=T50)
+        corr = E.noise_correlation(s, n_samples=20, generator=torch.Generator().manual_seed(0))
+        plot.update(s, corr, used_t=[1, 2, 3])
+        np.testing.assert_array_equal(plot.ax.lines[0].get_ydata(), s.correlation()[1:])
+        np.testing.assert_array_equal(plot.measured.get_xdata(), corr["t_empirical"][corr["t_empirical"] >= 1])
+        assert plot.t0_line.get_visible() == (name != "naive") and plot.ax.get_title().endswith(f"(T={T50})")
+        assert [t.get_text() for t in plot.ax.get_legend().get_texts()][-1] == "noise drawn (3 steps)"
+    with pytest.raises(ValueError, match="T = 50"):
+        plot.update(make_strategy("naive", num_steps=500))
+
+
 # ----------------------------------------------------------------------------------------------
 # uploads
 # ----------------------------------------------------------------------------------------------
@@ -260,6 +310,20 @@ def test_widget_builds_and_follows_the_controls(tiny50, test_split, mean_change)
     with pytest.raises(ValueError, match="t0 must be"):  # checked before a slider could clamp it
         ex.set_controls(t0=T50 + 5)
     assert ex.controls["t0"].value != T50 + 5
+
+
+def test_render_shows_the_summary_audio_figures_and_animation(explorer):
+    from IPython.display import HTML, Audio, Image
+
+    r = explorer.update(sampler="ddim", ddim_steps=5, eta=1.0, animate=False)
+    objs = list(explorer.render(r))
+    assert [type(o) for o in objs] == [HTML, Audio, Image, Image]          # summary, audio, frames, curve
+    assert "BC" in objs[0].data and objs[2].data[:4] == b"\x89PNG" and objs[3].data[:4] == b"\x89PNG"
+    animated = list(explorer.render(r | {"settings": r["settings"] | {"animate": True}}))
+    assert [type(o) for o in animated] == [HTML, Audio, HTML, Image]      # the GIF instead of the frames
+    assert 'class="animation"' in animated[2].data and "image/gif" in animated[2].data
+    again = list(explorer.render(explorer.update(seed=4)))               # the kept figures, redrawn
+    assert again[2].data != objs[2].data and len(explorer._views) == 3
 
 
 def test_widget_upload(tiny50, test_split, mean_change, talk_audio):

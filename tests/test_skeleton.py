@@ -9,8 +9,11 @@ from diffgesture_lite.skeleton import (
     TED_EXPRESSIVE,
     TED_GESTURE,
     Skeleton,
+    SkeletonAnimation,
     add_mean,
+    agg_figure,
     animate,
+    animation_frames,
     dirs_to_joints,
     draw_pose,
     draw_sequence,
@@ -19,6 +22,7 @@ from diffgesture_lite.skeleton import (
     mean_subtract,
     normalize_dirs,
     save_gif,
+    write_gif,
 )
 
 # ----------------------------------------------------------------------------------------------
@@ -251,3 +255,36 @@ def test_animate_single_sequence_updates_lines(tmp_path):
     x, y = artists[0].get_data()
     np.testing.assert_allclose(x, seq[2, [0, 1], 0])
     np.testing.assert_allclose(y, seq[2, [0, 1], 1])
+
+
+def test_animation_frames_are_the_animations_and_write_a_gif(tmp_path):
+    from PIL import Image
+
+    T = 6
+    a = dirs_to_joints(_random_dirs((T,), TED_GESTURE, seed=8), TED_GESTURE)
+    b = dirs_to_joints(_random_dirs((T + 3,), TED_GESTURE, seed=9), TED_GESTURE)
+    audio = np.sin(np.arange(T * 16000 // 15) / 10.0).astype(np.float32)
+    frames = animation_frames([a, b], TED_GESTURE, titles=["a", "b"], audio=audio, onsets=[0.1], dpi=50)
+    assert frames.dtype == np.uint8 and frames.shape == (T, 210, 280, 3)      # (5.6 x 4.2 in) at 50 dpi
+    assert (frames[0] != frames[-1]).any() and (frames[:, 0, 0] == 255).all()  # it moves, on white
+    # frame 3 by blitting = the same figure drawn whole at frame 3
+    fig = agg_figure(SkeletonAnimation.figsize(2, True), dpi=50)
+    view = SkeletonAnimation(fig, 2, TED_GESTURE, 15, ["a", "b"], audio=True).set_clip([a, b], audio, [0.1])
+    view.update(3)
+    fig.canvas.draw()
+    whole = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+    assert np.abs(whole.astype(int) - frames[3]).max() <= 1
+    # a kept figure given another clip draws what a new one draws
+    np.testing.assert_array_equal(view.set_clip([b, a], audio, [0.2]).frames(),
+                                  animation_frames([b, a], TED_GESTURE, titles=["a", "b"], audio=audio, onsets=[0.2],
+                                                   dpi=50))
+    out = write_gif(frames, tmp_path / "sub" / "clip.gif", fps=15)
+    with Image.open(out) as im:
+        assert im.n_frames == T and im.size == (280, 210) and im.info["loop"] == 0
+        assert im.info["duration"] == 70                                # 1/100 s steps: the nearest to 15 fps
+        im.seek(2)
+        assert np.abs(np.asarray(im.convert("RGB")).astype(int) - frames[2]).mean() < 8   # 64 colours
+    with pytest.raises(ValueError, match="gif"):
+        write_gif(frames, tmp_path / "clip.png")
+    with pytest.raises(ValueError, match="uint8"):
+        write_gif(frames.astype(float), tmp_path / "clip.gif")
