@@ -146,12 +146,63 @@ class Served(_Process):
 
 
 class ExplorerServer(_Process):
-    """``python -m diffgesture_lite explore`` on 127.0.0.1 (one kernel per page, one thread each)."""
+    """``python -m diffgesture_lite explore`` on 127.0.0.1 (one kernel per page, one thread each).
+
+    Voila preheats a kernel for the next page (it starts one and runs the notebook before anyone
+    asks) and preheats another a second after a page takes it; :meth:`wait_for_kernels` waits
+    until that is done.
+    """
+
+    POOL_FILLED = "is filled with"          # Voila's log line once its pool's kernels have started
 
     def __init__(self, port: int | None = None, timeout: float = 180, cwd=None):
         port = port or free_port()
         super().__init__([sys.executable, "-m", "diffgesture_lite", "explore", "--port", str(port)], port,
                          timeout, env={"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}, cwd=cwd)
+
+    def pools_filled(self) -> int:
+        """How many times Voila has started the kernels of its pool so far (its log says so)."""
+        return self.log().count(self.POOL_FILLED)
+
+    def kernel_cpu_seconds(self) -> dict[int, float]:
+        """CPU seconds used so far by each kernel of the server (its child processes; Linux /proc)."""
+        tick = os.sysconf("SC_CLK_TCK")
+        out = {}
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:                        # the process ended meanwhile
+                continue
+            if int(fields[1]) == self.proc.pid:    # ppid; utime and stime follow at 11 and 12
+                out[int(stat.parent.name)] = (int(fields[11]) + int(fields[12])) / tick
+        return out
+
+    def wait_for_kernels(self, filled: int = 1, timeout: float | None = None, quiet: float = 1.5) -> float:
+        """Wait until Voila has started its pool's kernels ``filled`` times (1: the first page's; n + 1:
+        the one that replaces the n-th page's too) and every kernel has been idle for ``quiet``
+        seconds (a preheated kernel has run the notebook); returns the seconds waited."""
+        t = time.monotonic()
+        deadline = t + (timeout or self.timeout)
+        last, still_since = None, None
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"the explorer server exited with status {self.proc.returncode}:\n"
+                                   f"{self.log()[-3000:]}")
+            now = time.monotonic()
+            if now > deadline:
+                raise TimeoutError(f"the explorer's kernels were not all started ({self.pools_filled()} of {filled} "
+                                   f"pool fills) and idle after {timeout or self.timeout:.0f} s:\n{self.log()[-3000:]}")
+            cpu = self.kernel_cpu_seconds()
+            busy = self.pools_filled() < filled or not cpu or last is None or set(cpu) != set(last) or \
+                any(cpu[k] - last[k] > 0.05 * quiet for k in cpu)
+            if busy:
+                still_since = None
+            elif still_since is None:
+                still_since = now
+            elif now - still_since >= quiet:
+                return now - t
+            last = cpu
+            time.sleep(quiet / 3)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -189,6 +189,7 @@ def test_site_navigation_links_resolve(site, driver, base):
 @pytest.fixture(scope="module")
 def server():
     with ExplorerServer(timeout=240) as srv:
+        _TIMINGS["preheat_s"] = srv.wait_for_kernels(1)       # Voila's first preheated kernel is ready
         yield srv
 
 
@@ -213,25 +214,30 @@ def test_app_serves_on_loopback_only(server):
     assert "Voilà is running at" in server.log() and f"http://127.0.0.1:{server.port}/" in server.log()
 
 
-def test_app_strategy_and_t0_change_the_figure_and_the_metrics(app):
+def test_app_starts_with_dpmpp_and_t0_sampler_and_strategy_change_the_answer(app):
     s0 = app.state()
     assert "test window 0" in s0.label and "Smooth(ramp='quadratic', t0=25" in s0.text
-    assert "DDIM 50 steps, eta 1" in s0.text and set(s0.metrics) == {"generated", "ground_truth"}
-    assert len(s0.figures) >= 2 and s0.animation            # still frames, the sigma_a1 curve, the player
+    assert "DPM-Solver++ 20 steps" in s0.text and set(s0.metrics) == {"generated", "ground_truth"}
+    assert "The page starts with DPM-Solver++ at 20 steps" in s0.body           # and says so
+    assert len(s0.figures) >= 2 and s0.animation            # still frames, the sigma_a1 curve, the GIF
     app.screenshot(OUT / "app_start.png")
 
+    # DPM-Solver++ draws no noise: t0 moves the sigma_a1 curve, not the clip
     s1, t1 = app.change(lambda: app.type_into_slider("t0", 100), lambda s: "t0=100" in s.text, "t0 = 100")
-    assert s1.metrics["generated"] != s0.metrics["generated"]              # another clip ...
-    assert s1.metrics["ground_truth"] == s0.metrics["ground_truth"]        # ... of the same window
-    assert s1.figures[-1] != s0.figures[-1]                                # the sigma_a1 curve moved
-    s2, t2 = app.change(lambda: app.select("noise", "naive"), lambda s: "Naive(num_steps=500)" in s.text,
+    assert s1.metrics == s0.metrics and s1.figures[-1] != s0.figures[-1]
+    # DDIM-50 with eta 1 draws noise through the strategy: another clip of the same window
+    s2, t2 = app.change(lambda: app.toggle("sampler", "ddim"), lambda s: "DDIM 50 steps, eta 1" in s.text,
+                        "sampler ddim")
+    assert s2.metrics["generated"] != s1.metrics["generated"]              # another clip ...
+    assert s2.metrics["ground_truth"] == s0.metrics["ground_truth"]        # ... of the same window
+    s3, t3 = app.change(lambda: app.select("noise", "naive"), lambda s: "Naive(num_steps=500)" in s.text,
                         "strategy naive")
-    assert s2.metrics["generated"] != s1.metrics["generated"]
-    assert s2.figures[-1] != s1.figures[-1]                                # flat: no shared noise
-    assert s2.animation
+    assert s3.metrics["generated"] != s2.metrics["generated"]
+    assert s3.figures[-1] != s2.figures[-1]                                # flat: no shared noise
+    assert s3.animation
     app.screenshot(OUT / "app_naive_t0_100.png")
-    _TIMINGS["t0_change"], _TIMINGS["strategy_change"] = t1, t2
-    for t in (t1, t2):      # the budget (3 s on a quiet machine) is measured in benchmarks/explorer_latency.py
+    _TIMINGS["t0_change"], _TIMINGS["sampler_change"], _TIMINGS["strategy_change"] = t1, t2, t3
+    for t in (t1, t2, t3):  # the budget (1.5 s on a quiet machine) is measured in benchmarks/explorer_latency.py
         assert t["metrics_s"] < 60 and t["figures_s"] < 60
 
 
@@ -299,7 +305,7 @@ def test_app_gives_each_page_its_own_kernel(app, server):
         _TIMINGS["second_page_s"] = other.open()
         s = other.state()
         assert "test window 0" in s.label and "Smooth(ramp='quadratic', t0=25" in s.text   # the defaults,
-        assert "Naive" not in s.text                                      # not the first visitor's settings
+        assert "Naive" not in s.text and "DPM-Solver++ 20 steps" in s.text  # not the first visitor's settings
         other.change(lambda: other.type_into_slider("t0", 60), lambda s: "t0=60" in s.text, "t0 = 60 on page 2")
         other.screenshot(OUT / "app_second_page.png")
     finally:

@@ -108,6 +108,8 @@ def test_voila_config_binds_loopback_and_lets_an_oversized_upload_reach_the_kern
     assert not c.Voila.open_browser
     assert c.Voila.tornado_settings["websocket_max_message_size"] > MAX_UPLOAD_BYTES
     assert c.MappingKernelManager.cull_idle_timeout > 0
+    assert c.VoilaConfiguration.preheat_kernel and c.VoilaConfiguration.default_pool_size >= 1   # kernels ready
+    assert voila_config(pool_size=3).VoilaConfiguration.default_pool_size == 3
     assert APP_NOTEBOOK.is_file()
     cells = json.loads(APP_NOTEBOOK.read_text())["cells"]
     assert [c["cell_type"] for c in cells] == ["markdown", "code"]
@@ -141,6 +143,26 @@ def test_app_answers_once_the_page_is_connected(app_explorer):
     ex.page_ready.value = 1                           # a second signal does not recompute
     assert ex.result is first
     assert ex.widget.explorer is ex and ex.status in ex.interactive.children
+
+
+def test_app_shows_the_answer_it_drew_before_the_page_came_unless_the_controls_moved(tiny50, test_split):
+    from IPython.display import Image
+
+    kw = dict(test_split=test_split, mean_change=train_mean_change("ted_gesture"), n_noise_samples=0, sampler="ddim",
+              ddim_steps=5, eta=1.0)
+    ex = AppExplorer(tiny50, **kw)
+    ex.build()
+    first, outputs = ex._prepared                     # computed and drawn while no page waited
+    assert ex.result is None and [type(o) for o in outputs][2:4] == [Image, Image] and len(outputs) == 5
+    ex.page_ready.value = 1
+    assert ex.result is first and "sampled in" in ex.status.value            # shown, not computed again
+    moved = AppExplorer(tiny50, **kw)
+    moved.build()
+    first = moved._prepared[0]
+    with moved._held():
+        moved.controls["seed"].value = 3              # a control set before the page connected
+    moved.page_ready.value = 1
+    assert moved.result is not first and moved.result["settings"]["seed"] == 3
 
 
 def test_app_refuses_oversized_and_non_audio_uploads_on_its_status_line(app_explorer):
