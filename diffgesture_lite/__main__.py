@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import sys
 import time
@@ -312,9 +313,13 @@ def cmd_generate(args) -> dict:
 
 
 def cmd_demo(args) -> dict:
+    import torch
+
     from .clip import FPS, SR
     from .data import make_talk
+    from .longseq import generate_windows
     from .metrics import audio_beats, beat_consistency, jitter, train_mean_change
+    from .skeleton import animation_frames, dirs_to_joints, write_gif
 
     t_all = time.perf_counter()
     out = Path(args.out_dir or "outputs")
@@ -330,25 +335,39 @@ def cmd_demo(args) -> dict:
     sk = model.cfg.skeleton
     talk = make_talk(args.talk, "test", sk, seconds=args.seconds)   # its values were checked by argparse
     audio = talk.audio[: int(talk.seconds * SR)]
-    dirs, seconds = _generate(model, audio, sampling)
+    windows = generate_windows(sampling.sampler)            # as generate: DDPM's windows in one batch
+    if "OMP_NUM_THREADS" not in os.environ:
+        # one thread unless told otherwise: a second gains a little on an idle 2-core machine and
+        # loses much on a busy one (threads that spin-wait for each other: 5x slower beside one
+        # other busy process, measured)
+        torch.set_num_threads(1)
+    T_steps = model.schedule.num_steps
+    print(f"demo: test talk {args.talk}, {talk.seconds:g} s; sampling its gestures with the shipped tiny model "
+          f"({sampling.describe(T_steps)}, {windows} windows) ...", flush=True)
+    dirs, seconds = _generate(model, audio, sampling, windows)
+    T = len(dirs)
+    print(f"sampled {T} frames in {seconds:.1f} s; measuring BC and jitter ...", flush=True)
     mc = train_mean_change(sk)
     onsets = audio_beats(audio)[0]
-    T = len(dirs)
     report = {
-        "talk": args.talk, "seconds_of_audio": round(T / FPS, 2), "sampling": sampling.to_dict(),
+        "talk": args.talk, "seconds_of_audio": round(T / FPS, 2), "sampling": sampling.to_dict(), "windows": windows,
         "BC": {"generated": beat_consistency(dirs[None], mc, onsets=[onsets], skeleton=sk),
                "ground_truth": beat_consistency(talk.dirs[None, :T], mc, onsets=[onsets], skeleton=sk)},
         "jitter": {"generated": jitter(dirs, sk), "ground_truth": jitter(talk.dirs[:T], sk)},
         "timings_s": {"generation": round(seconds, 2)},
     }
+    print(f"drawing the {T} frames of the GIF ...", flush=True)
     with _writing(files, overwrite) as (gif, npz, js):
         _save_npz(npz, dirs, sk)
         t = time.perf_counter()
-        _render(gif, audio, [dirs, talk.dirs[:T]], ["DiffGesture (tiny)", "ground truth"], onsets, sk)
+        frames = animation_frames([dirs_to_joints(dirs, sk), dirs_to_joints(talk.dirs[:T], sk)], sk, fps=FPS,
+                                  titles=["DiffGesture (tiny)", "ground truth"], audio=audio, onsets=onsets)
+        write_gif(frames, gif, fps=FPS)
         report["timings_s"]["gif"] = round(time.perf_counter() - t, 2)
         report["timings_s"]["total"] = round(time.perf_counter() - t_all, 2)
         js.write_text(json.dumps(report, indent=2))
-    print(f"BC {report['BC']['generated']:.3f} (ground truth {report['BC']['ground_truth']:.3f}); wrote:")
+    print(f"BC {report['BC']['generated']:.3f} (ground truth {report['BC']['ground_truth']:.3f}); "
+          f"{report['timings_s']['total']:.0f} s in all; wrote:")
     for f in files:
         print(f"  {f}")
     return report

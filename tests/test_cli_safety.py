@@ -216,12 +216,12 @@ def test_demo_refreshes_its_default_folder_and_writes_only_its_three_files(tmp_p
                                                                           instant_sampling):
     import diffgesture_lite.skeleton as skeleton
 
-    def quick_gif(anim, path, fps=15):          # the GIF writer itself is the test above's
+    def quick_gif(frames, path, fps=15):        # the GIF writer itself is tests/test_skeleton.py's
         Path(path).write_bytes(b"GIF89a")
         return str(path)
 
-    monkeypatch.setattr(skeleton, "animate", lambda *a, **k: None)
-    monkeypatch.setattr(skeleton, "save_gif", quick_gif)
+    monkeypatch.setattr(skeleton, "animation_frames", lambda *a, **k: None)
+    monkeypatch.setattr(skeleton, "write_gif", quick_gif)
     monkeypatch.chdir(tmp_path)
     (tmp_path / "outputs").mkdir()
     (tmp_path / "outputs" / "demo.json").write_text("{}")          # an earlier demo's: demo's own to refresh
