@@ -40,12 +40,22 @@ class UsageError(Exception):
     """Bad input from the user: reported as one line, no traceback, exit status 2."""
 
 
-def _user_input(what: str, fn, *args, **kwargs):
-    """``fn(*args, **kwargs)``; a ValueError / FileNotFoundError it raises is the user's input
-    (``what``) being wrong, so it becomes a UsageError."""
+def _user_errors() -> tuple[type[Exception], ...]:
+    """The package's errors that mean the user's input is wrong (a setting out of range, a file
+    that is not audio, an output path that cannot be written, a run or checkpoint that cannot be
+    used, a missing file). Any other exception, a ValueError included, is a bug: its traceback shows."""
+    from .checkpoint import CheckpointError
+    from .checks import AudioError, PathError, SettingError, TrainSetupError
+
+    return SettingError, AudioError, PathError, TrainSetupError, CheckpointError, FileNotFoundError
+
+
+def _user_input(what: str, fn, *args, also: tuple[type[Exception], ...] = (), **kwargs):
+    """``fn(*args, **kwargs)``; one of :func:`_user_errors` (or ``also``) that it raises is the
+    user's input (``what``) being wrong, so it becomes a UsageError."""
     try:
         return fn(*args, **kwargs)
-    except (ValueError, FileNotFoundError) as e:
+    except _user_errors() + also as e:
         msg = str(e) or f"{type(e).__name__} (no detail given)"   # never an empty "--audio: "
         raise UsageError(f"{what}: {msg}" if what else msg) from None
 
@@ -388,7 +398,7 @@ def cmd_evaluate(args) -> dict:
         if not readme.is_file():
             raise UsageError(f"--readme: no file at {args.readme}")
         _out_file(readme, overwrite=True)           # updated in place: it must be writable
-        text = _user_input("--readme", readme.read_text)
+        text = _user_input("--readme", readme.read_text, also=(OSError, UnicodeDecodeError))
         if not all(m in text for m in _RESULTS_MARKERS):
             raise UsageError(f"--readme: {readme} has no {_RESULTS_MARKERS[0]} ... {_RESULTS_MARKERS[1]} markers")
     _sampling(args)

@@ -33,6 +33,7 @@ from pathlib import Path
 import torch
 
 from . import __version__
+from .checks import PathError
 from .config import ModelConfig
 from .model import DiffGesture
 from .resources import DEFAULT_MODEL_PATH
@@ -302,22 +303,22 @@ def check_output_file(path: str | Path, overwrite: bool = False, flag: str = "ov
     """
     path = Path(path)
     if path.is_dir():
-        raise ValueError(f"{path} is a folder; give the path of a file to write")
+        raise PathError(f"{path} is a folder; give the path of a file to write")
     if path.is_symlink() or (path.exists() and not path.is_file()):
-        raise ValueError(f"{path} exists and is not a regular file; give another path")
+        raise PathError(f"{path} exists and is not a regular file; give another path")
     if path.exists() and not overwrite:
-        raise ValueError(f"{path} exists; pass {flag} to replace it")
+        raise PathError(f"{path} exists; pass {flag} to replace it")
     folder = path.parent
     while not folder.exists() and folder != folder.parent:   # the nearest folder there is: made later
         folder = folder.parent
     if not folder.is_dir():
-        raise ValueError(f"cannot write {path}: {folder} is a file, not a folder")
+        raise PathError(f"cannot write {path}: {folder} is a file, not a folder")
     try:
         fd, probe = tempfile.mkstemp(dir=folder, prefix=".diffgesture-lite-probe-")
         os.close(fd)
         os.unlink(probe)
     except OSError as e:
-        raise ValueError(f"cannot write {path}: the folder {folder} is not writable ({e.strerror or e})") from None
+        raise PathError(f"cannot write {path}: the folder {folder} is not writable ({e.strerror or e})") from None
     return path
 
 

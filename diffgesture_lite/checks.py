@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import numbers
 
-__all__ = ["TrainSetupError", "SettingError", "AudioError", "RANGES", "check_guidance", "check_eta",
+__all__ = ["TrainSetupError", "SettingError", "AudioError", "PathError", "RANGES", "check_guidance", "check_eta",
            "check_ddim_steps", "check_dpmpp_steps", "check_seed"]
 
 
@@ -25,6 +25,11 @@ class SettingError(ValueError):
 
 class AudioError(ValueError):
     """A file that cannot be read as audio: says what it found and what was expected."""
+
+
+class PathError(ValueError):
+    """An output path that cannot be written as asked (a folder, an existing file without
+    ``--overwrite``, a folder that cannot be written)."""
 
 
 # the sane range of every number (inclusive); "T" = the model's diffusion steps (see diffgesture_lite.sampling)

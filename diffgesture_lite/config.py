@@ -19,7 +19,7 @@ import numbers
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
-from .checks import check_guidance
+from .checks import SettingError, check_guidance
 from .clip import N_POSES, N_PRE_POSES
 from .skeleton import SKELETONS
 
@@ -51,7 +51,7 @@ def context_flags(code: str) -> dict[str, bool]:
     speaker) as ``ModelConfig`` fields, e.g. ``"101"`` -> ``use_audio=True, use_text=False,
     use_speaker=True``."""
     if not isinstance(code, str) or len(code) != 3 or set(code) - {"0", "1"}:
-        raise ValueError(f"a context code is three 0/1 digits (audio, text, speaker), e.g. '100', got {code!r}")
+        raise SettingError(f"a context code is three 0/1 digits (audio, text, speaker), e.g. '100', got {code!r}")
     return {"use_audio": code[0] == "1", "use_text": code[1] == "1", "use_speaker": code[2] == "1"}
 
 

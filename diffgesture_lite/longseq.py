@@ -69,18 +69,18 @@ def generate_windows(sampler: str) -> str:
 
 
 def check_audio(audio, what: str = "audio") -> np.ndarray:
-    """A 1-D, finite, non-empty, not silent float waveform, or a ValueError saying which it is not."""
+    """A 1-D, finite, non-empty, not silent float waveform, or an AudioError (a ValueError) saying which it is not."""
     a = audio.detach().cpu().numpy() if isinstance(audio, torch.Tensor) else np.asarray(audio)
     if a.ndim != 1:
-        raise ValueError(f"{what} must be a 1-D mono waveform, got shape {a.shape}")
+        raise AudioError(f"{what} must be a 1-D mono waveform, got shape {a.shape}")
     if a.size == 0:
-        raise ValueError(f"{what} is empty")
+        raise AudioError(f"{what} is empty")
     if not np.issubdtype(a.dtype, np.floating):
-        raise ValueError(f"{what} must be floating point, got {a.dtype}")
+        raise AudioError(f"{what} must be floating point, got {a.dtype}")
     if not np.isfinite(a).all():
-        raise ValueError(f"{what} contains NaN or infinite samples")
+        raise AudioError(f"{what} contains NaN or infinite samples")
     if np.abs(a).max() < 1e-4:
-        raise ValueError(f"{what} is silent (peak amplitude {np.abs(a).max():.1e})")
+        raise AudioError(f"{what} is silent (peak amplitude {np.abs(a).max():.1e})")
     return a.astype(np.float32)
 
 

@@ -596,3 +596,31 @@ def test_demo_talk_and_seconds_are_checked_before_any_work(capsys, monkeypatch):
     monkeypatch.setattr("diffgesture_lite.__main__._out_file", lambda *a, **k: None)
     with pytest.raises(ValueError, match="a bug inside make_talk"):
         main(["demo", "--out", "unused"])
+
+
+def test_a_value_error_inside_the_package_is_a_bug_with_its_traceback(tmp_path, capsys, monkeypatch):
+    """Only the package's user-input errors (a setting out of range, a file that is not audio, an
+    output path, a checkpoint) become one line; a plain ValueError raised inside load_audio or while
+    resolving the sampler is a bug and keeps its traceback."""
+    import soundfile as sf
+
+    from diffgesture_lite import longseq, model
+
+    wav = tmp_path / "talk.wav"
+    sf.write(wav, 0.1 * np.sin(np.linspace(0, 2000, 16000)).astype(np.float32), 16000)
+    out = tmp_path / "g.npz"
+
+    def broken(*a, **k):
+        raise ValueError("a bug, not the user's input")
+
+    monkeypatch.setattr(longseq, "load_audio", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        main(["generate", "--audio", str(wav), "--out", str(out)])
+    monkeypatch.undo()
+    monkeypatch.setattr(model.DiffGesture, "resolve_sampling", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        main(["generate", "--audio", str(wav), "--out", str(out)])
+    assert not out.exists()
+    # the user's own mistakes stay one line
+    assert main(["generate", "--audio", str(tmp_path / "missing.wav"), "--out", str(out)]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
