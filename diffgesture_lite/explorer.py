@@ -26,6 +26,13 @@ message for an invalid setting (a ``ValueError``: no traceback, and ``result`` i
 valid setting). Any other
 exception is a bug, not a setting: it is recorded, shown in the status line and re-raised, so
 ``interactive`` prints its traceback.
+
+The answer goes into the output area by setting the ``Output`` widget's ``outputs``
+(:meth:`Explorer.show`), not by ``display()`` inside ``with out:``: a notebook run by nbclient
+(nbmake, the course site, Voila) mirrors every output captured that way back to the kernel on the
+channel where it waits for the cell's reply, and such a message sent as the reply arrives can
+leave the wait to run out its whole timeout (jupyter/nbclient#312: cells of notebook 07 took
+120 s instead of 4).
 """
 
 from __future__ import annotations
@@ -59,7 +66,7 @@ from .skeleton import get_skeleton
 from .stabilizer import RAMPS, STRATEGIES
 from .upload import decode_upload, fit_clip, upload_entry
 
-__all__ = ["SAMPLING_SETTINGS", "UI_DEFAULTS", "default_settings", "Explorer", "build_explorer",
+__all__ = ["SAMPLING_SETTINGS", "UI_DEFAULTS", "default_settings", "Explorer", "build_explorer", "display_output",
            # the plain functions the widget calls, re-exported for the notebook
            "train_mean_change", "generate_clip", "clip_metrics", "noise_correlation", "noise_correlation_figure",
            "render_clip", "animation_html", "animation_gif", "gif_html", "figure_png", "fit_clip", "decode_upload",
@@ -253,29 +260,44 @@ class Explorer:
                              view=self._view("animation", 1 + (truth is not None)))
 
     def _view(self, kind: str, *size):
-        """The figure of ``kind`` the explorer keeps for redrawing (made once per size): ``still``
-        (n sequences, T frames), ``animation`` (n sequences) or ``correlation`` (T steps)."""
-        key = (kind, *size)
-        if key not in self._views:
-            from .skeleton import SkeletonAnimation, agg_figure
+        """The figure of ``kind`` the explorer keeps for redrawing: ``still`` (n sequences, T
+        frames; one per n, made anew when T changes), ``animation`` (n sequences) or
+        ``correlation`` (T steps)."""
+        from .skeleton import SkeletonAnimation, agg_figure
 
-            if kind == "still":
-                n, T = size
-                self._views[key] = StillFrames(agg_figure(StillFrames.figsize(n)), n, T, self.skeleton)
-            elif kind == "animation":
-                (n,) = size
-                self._views[key] = SkeletonAnimation(agg_figure(SkeletonAnimation.figsize(n, True), dpi=72), n,
-                                                     self.skeleton, FPS, ["generated", "ground truth"][:n], audio=True)
-            else:
-                self._views[key] = CorrelationPlot(size[0], fig=agg_figure((6.0, 2.8)))
-        return self._views[key]
+        key = (kind, size[0])
+        view = self._views.get(key)
+        if kind == "still" and (view is None or not view.fits(*size)):
+            n, T = size
+            view = StillFrames(agg_figure(StillFrames.figsize(n)), n, T, self.skeleton)
+        elif kind == "animation" and view is None:
+            n = size[0]
+            view = SkeletonAnimation(agg_figure(SkeletonAnimation.figsize(n, True), dpi=72), n, self.skeleton, FPS,
+                                     ["generated", "ground truth"][:n], audio=True)
+        elif kind == "correlation" and view is None:
+            view = CorrelationPlot(size[0], fig=agg_figure((6.0, 2.8)))
+        self._views[key] = view
+        return view
 
     def show(self, result: dict) -> None:
-        """Display one result (inside the interactive's output area): :meth:`render`'s objects."""
+        """Put one result in the output area: :meth:`render`'s objects, set as the ``Output``
+        widget's outputs (see the module's docstring): the summary with the audio as soon as they
+        are there, then all of them once the figures are drawn (each update sends the whole list,
+        so two are faster than one per figure). Without a widget (before :meth:`build`), display
+        them."""
         from IPython.display import display
 
+        out = None if self.interactive is None else self.interactive.out
+        shown = []
         for obj in self.render(result):
-            display(obj)
+            if out is None:
+                display(obj)
+                continue
+            shown.append(display_output(obj))
+            if len(shown) == 2:                      # the summary and the audio: the metrics show
+                out.outputs = tuple(shown)
+        if out is not None:
+            out.outputs = tuple(shown)               # ... then the figures and the animation
 
     # -------------------------------------------------------------------------- widget
 
@@ -398,7 +420,8 @@ class Explorer:
                                           description="upload audio")
         self.upload_widget.observe(self._on_upload, names="value")
         self.status = W.HTML(value="")
-        self.interactive = W.interactive(self.callback, **self.controls)   # runs the callback once
+        # runs the callback once; clear_output=False: show() replaces the outputs itself
+        self.interactive = W.interactive(self.callback, clear_output=False, **self.controls)
         grid = W.GridBox(list(self.controls.values()),
                          layout=W.Layout(grid_template_columns="repeat(3, 320px)"))
         self.interactive.children = (self.upload_widget, grid, self.status, self.interactive.out)
@@ -431,6 +454,14 @@ class Explorer:
         self.interactive.update()
         self.check()
         return self.result
+
+
+def display_output(obj) -> dict:
+    """A display object as one output of an ``Output`` widget: what ``display(obj)`` would send."""
+    from IPython.core.interactiveshell import InteractiveShell
+
+    data, metadata = InteractiveShell.instance().display_formatter.format(obj)
+    return {"output_type": "display_data", "data": data, "metadata": metadata}
 
 
 def build_explorer(model=None, explorer: Explorer | None = None, **kwargs):

@@ -17,9 +17,11 @@ and uploads never reach another's page. The notebook calls :func:`app`, which bu
   replaced a second after it is taken. When the pool is empty (several visitors at once) a page
   gets a fresh kernel and waits for all of that;
 * the first answer is *shown* once the page is connected, not while the notebook runs: Voila's
-  executor (nbclient) mirrors every output of an ``Output`` widget back to the kernel, and with
-  outputs of a few hundred kB (the figures, the animation) about a third of the page loads hung
-  at "Executing 1 of 2" (measured with Voila 0.5.13, nbclient 0.11, ipykernel 6.31 and 7.4). A
+  executor (nbclient) mirrors every output captured by an ``Output`` widget back to the kernel,
+  and with outputs of a few hundred kB (the figures, the animation) about a third of the page
+  loads hung at "Executing 1 of 2" (measured with Voila 0.5.13, nbclient 0.11, ipykernel 6.31
+  and 7.4); the explorer now sets its outputs instead of capturing them (see
+  :mod:`~diffgesture_lite.explorer`), and the page still waits for its connection. A
   ``jslink`` between two hidden integers is the signal: the page's widget manager copies the
   source's value into the target when it creates the link, and the kernel answers that change
   with the answer it drew beforehand (or a new one if the controls moved meanwhile);
@@ -36,7 +38,7 @@ from __future__ import annotations
 
 import os
 
-from .explorer import Explorer, gif_html
+from .explorer import Explorer, display_output, gif_html
 from .resources import package_path
 from .upload import UPLOAD_MAX_SECONDS, upload_entry
 
@@ -77,15 +79,14 @@ class AppExplorer(Explorer):
         connected (see the module's docstring); returns a box holding it, with ``.explorer`` as the
         explorer's."""
         import ipywidgets as W
-        from IPython.display import HTML, display
+        from IPython.display import HTML
 
         with self._held():
             inner = super().build()          # interactive's first call returns at once: no outputs
         first = self.compute()               # the first answer, drawn while no page waits for it
-        self._prepared = (first, list(self.render(first)))
+        self._prepared = (first, [display_output(obj) for obj in self.render(first)])
         self._page_answered = False
-        with self.interactive.out:
-            display(HTML("<i>computing the first clip ...</i>"))
+        self.interactive.out.outputs = (display_output(HTML("<i>computing the first clip ...</i>")),)
         hidden = W.Layout(display="none")
         source, self.page_ready = W.IntText(1, layout=hidden), W.IntText(0, layout=hidden)
         self.page_ready.observe(self._on_page_ready, names="value")
@@ -108,13 +109,8 @@ class AppExplorer(Explorer):
         if not unchanged:                    # the controls moved before the page connected
             self.interactive.update()
             return
-        from IPython.display import clear_output, display
-
         self.settings, self.result = first["settings"], first
-        with self.interactive.out:
-            clear_output(wait=True)
-            for obj in outputs:
-                display(obj)
+        self.interactive.out.outputs = tuple(outputs)
         self._set_status(self.status_text(first) + " (drawn before the page opened)")
 
     def render(self, result: dict):

@@ -303,6 +303,10 @@ def test_widget_builds_and_follows_the_controls(tiny50, test_split, mean_change)
     back = ex.set_controls(seed=0)["poses"]
     assert np.abs(again - back).max() > 1e-3
     np.testing.assert_array_equal(back, smooth)          # the same seed gives the same clip
+    # the answer is in the output area: summary, audio, still frames, curve (set, not captured)
+    outs = ex.interactive.out.outputs
+    assert len(outs) == 4 and "Smooth" in outs[0]["data"]["text/html"] and "<audio" in outs[1]["data"]["text/html"]
+    assert all(o["data"]["image/png"] for o in outs[2:])
     ex.set_controls(sampler="ddim")
     assert not ex.controls["ddim_steps"].disabled and ex.result["settings"]["sampler"] == "ddim"
     ex.set_controls(sampler="ddpm")

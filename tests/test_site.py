@@ -146,16 +146,17 @@ def test_app_answers_once_the_page_is_connected(app_explorer):
 
 
 def test_app_shows_the_answer_it_drew_before_the_page_came_unless_the_controls_moved(tiny50, test_split):
-    from IPython.display import Image
-
     kw = dict(test_split=test_split, mean_change=train_mean_change("ted_gesture"), n_noise_samples=0, sampler="ddim",
               ddim_steps=5, eta=1.0)
     ex = AppExplorer(tiny50, **kw)
     ex.build()
     first, outputs = ex._prepared                     # computed and drawn while no page waited
-    assert ex.result is None and [type(o) for o in outputs][2:4] == [Image, Image] and len(outputs) == 5
+    kinds = [next(k for k in o["data"] if k != "text/plain") for o in outputs]
+    assert ex.result is None and kinds == ["text/html", "text/html", "image/png", "image/png", "text/html"]
+    assert "computing the first clip" in ex.interactive.out.outputs[0]["data"]["text/html"]
     ex.page_ready.value = 1
     assert ex.result is first and "sampled in" in ex.status.value            # shown, not computed again
+    assert list(ex.interactive.out.outputs) == outputs                        # summary, audio, frames, curve, GIF
     moved = AppExplorer(tiny50, **kw)
     moved.build()
     first = moved._prepared[0]
