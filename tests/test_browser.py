@@ -93,7 +93,7 @@ def _load(driver, url: str) -> None:
 def test_site_has_a_page_per_notebook(site):
     pages = {p.stem for p in site.glob("[0-9][0-9]_*.html")}
     assert pages == {nb.stem for nb in NOTEBOOKS}, "build every notebook: python -m diffgesture_lite site"
-    for extra in ("index", "paper_to_code", "results", "benchmarks", "explorer_app", "search"):
+    for extra in ("index", "paper", "paper_to_code", "results", "benchmarks", "explorer_app", "search"):
         assert (site / f"{extra}.html").is_file(), extra
 
 
@@ -154,7 +154,7 @@ def _target_exists(url: str, base: str) -> tuple[bool, str]:
 
 
 def test_site_navigation_links_resolve(site, driver, base):
-    pages = ["index"] + [nb.stem for nb in NOTEBOOKS] + ["paper_to_code", "results", "benchmarks", "explorer_app"]
+    pages = ["index"] + [nb.stem for nb in NOTEBOOKS] + ["paper", "paper_to_code", "results", "benchmarks", "explorer_app"]
     checked, bad = set(), []
     for name in pages:
         _load(driver, urllib.parse.urljoin(base, f"{name}.html"))
