@@ -42,8 +42,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import torch
-
 from diffgesture_lite.browser import ExplorerPage, ExplorerServer, browser_missing, chrome
 
 from .report import row
@@ -191,8 +189,8 @@ def run(opts: Options) -> dict:
         "settings": {"app_sampler": "dpmpp", "dpmpp_steps": 20, "animate": True, "first_pages": len(browser["first_pages"])
                      if browser else 0, "changes": len(browser["changes"]) if browser else 0, "demo_runs": len(demos),
                      "browser": "headless Chromium (Selenium)" if browser else f"skipped: {why}",
-                     "threads": [1, torch.get_num_threads()], "threads_note": "the app's kernels use 1 thread, the "
-                     "demo torch's default", "load_average_start": load_start, "load_average_end": _load()},
+                     "threads": 1, "threads_note": "the app's kernels and the demo take one torch thread (the demo "
+                     "unless OMP_NUM_THREADS is set)", "load_average_start": load_start, "load_average_end": _load()},
         "measurements": {"median": med, "demo_median": demo, "browser": browser, "demo_runs": demos},
         "rows": rows,
     }
