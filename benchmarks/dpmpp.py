@@ -29,13 +29,11 @@ import torch
 
 from diffgesture_lite.data import SyntheticCoSpeech
 from diffgesture_lite.evaluate import make_scorer, sample_split
-from diffgesture_lite.metrics import load_feature_extractor
-from diffgesture_lite.resources import DEFAULT_AE_PATH
 from diffgesture_lite.sampling import SamplingConfig
 
-from .report import fmt, row, skipped
+from .report import fmt, row
 from .runner import Options
-from .shipped import checkpoint_path, tiny_model
+from .shipped import trained_model_and_ae
 
 STEPS = (5, 10, 15, 20, 25)
 SEEDS = (0, 1)
@@ -57,16 +55,10 @@ def _pct(a: float, b: float) -> float:
 
 
 def run(opts: Options) -> dict:
-    ck = checkpoint_path(opts)
-    ae_path = opts.ae or DEFAULT_AE_PATH
-    if not ck.is_dir():
-        return skipped(f"no trained model at {ck} (make it with `python -m diffgesture_lite train`, "
-                       "or pass --model)")
-    try:
-        ae = load_feature_extractor(ae_path)
-    except FileNotFoundError as e:
-        return skipped(f"{e} (or pass --ae)")
-    model, which = tiny_model(opts, fresh_ok=False)
+    loaded = trained_model_and_ae(opts)
+    if isinstance(loaded, dict):
+        return loaded                                     # skipped: what is missing
+    model, which, ae, ae_path = loaded
     T = model.schedule.num_steps
     sk = model.cfg.skeleton
     test = SyntheticCoSpeech("test", sk, n_talks=opts.pick(None, 1))

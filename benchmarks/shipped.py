@@ -8,7 +8,7 @@ import torch
 
 from .runner import Options
 
-__all__ = ["checkpoint_path", "tiny_model"]
+__all__ = ["checkpoint_path", "tiny_model", "trained_model_and_ae"]
 
 
 def checkpoint_path(opts: Options) -> Path:
@@ -29,3 +29,24 @@ def tiny_model(opts: Options, fresh_ok: bool = True):
         return load_model(path).eval(), str(path)
     torch.manual_seed(0)
     return DiffGesture(preset("tiny")).eval(), "fresh tiny DiffGesture (random weights; speed only)"
+
+
+def trained_model_and_ae(opts: Options):
+    """``(model, description, ae, ae_path)`` for a benchmark that scores a trained model, or the
+    ``skipped`` result (a dict) saying what is missing: the checkpoint or the FGD auto-encoder."""
+    from diffgesture_lite.metrics import load_feature_extractor
+    from diffgesture_lite.resources import DEFAULT_AE_PATH
+
+    from .report import skipped
+
+    ck = checkpoint_path(opts)
+    ae_path = opts.ae or DEFAULT_AE_PATH
+    if not ck.is_dir():
+        return skipped(f"no trained model at {ck} (make it with `python -m diffgesture_lite train`, "
+                       "or pass --model)")
+    try:
+        ae = load_feature_extractor(ae_path)
+    except FileNotFoundError as e:
+        return skipped(f"{e} (or pass --ae)")
+    model, which = tiny_model(opts, fresh_ok=False)
+    return model, which, ae, ae_path

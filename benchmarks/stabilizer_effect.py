@@ -23,13 +23,11 @@ import torch
 
 from diffgesture_lite.data import SyntheticCoSpeech
 from diffgesture_lite.evaluate import make_scorer, sample_split
-from diffgesture_lite.metrics import load_feature_extractor
-from diffgesture_lite.resources import DEFAULT_AE_PATH
 from diffgesture_lite.sampling import SamplingConfig
 
-from .report import fmt, row, skipped
+from .report import fmt, row
 from .runner import Options
-from .shipped import checkpoint_path, tiny_model
+from .shipped import trained_model_and_ae
 
 SPEEDUP_TARGET = 8.0
 FGD_TARGET_PCT = 25.0
@@ -45,16 +43,10 @@ RUNS = {
 
 
 def run(opts: Options) -> dict:
-    ck = checkpoint_path(opts)
-    ae_path = opts.ae or DEFAULT_AE_PATH
-    if not ck.is_dir():
-        return skipped(f"no trained model at {ck} (make it with `python -m diffgesture_lite train`, "
-                       "or pass --model)")
-    try:
-        ae = load_feature_extractor(ae_path)
-    except FileNotFoundError as e:
-        return skipped(f"{e} (or pass --ae)")
-    model, which = tiny_model(opts, fresh_ok=False)
+    loaded = trained_model_and_ae(opts)
+    if isinstance(loaded, dict):
+        return loaded                                     # skipped: what is missing
+    model, which, ae, ae_path = loaded
     sk = model.cfg.skeleton
     test = SyntheticCoSpeech("test", sk, n_talks=opts.pick(None, 1))
     train = SyntheticCoSpeech("train", sk, n_talks=opts.pick(None, 4))
