@@ -22,7 +22,7 @@ DESCRIPTIONS = {
              "Diversity, jerk, acceleration, wall time, two seeds",
     "memory": "peak RSS of a training run and of a sampling run, each in a fresh process",
     "notebooks": "wall time of each notebook under nbmake and of the whole pytest run",
-    "site_build": "wall time of python -m diffgesture_lite site (every notebook executed, HTML written)",
+    "site_build": "wall time of python docs/build.py (every notebook executed, HTML written)",
     "explorer_latency": "seconds the explorer app takes in headless Chromium to show its first page and to answer "
                         "a setting change, and the demo's run time",
 }

@@ -23,7 +23,7 @@ is the reference). The changes:
 
 Sampler: DDIM-50 (eta 0), which matches DDPM-500 within a few percent for the shipped model (see
 the targets table), so that the check takes minutes. Results go to
-``diffgesture_lite/results/audio_robustness.json``.
+``benchmarks/results/audio_robustness.json``.
 
     python -m benchmarks.audio_robustness [--model DIR] [--test-talks 10]
 """
@@ -43,10 +43,11 @@ from diffgesture_lite.clip import SR
 from diffgesture_lite.data import SyntheticCoSpeech
 from diffgesture_lite.evaluate import make_scorer, sample_split
 from diffgesture_lite.metrics import load_feature_extractor
-from diffgesture_lite.resources import results_path
 from diffgesture_lite.sampling import SamplingConfig
 
-RESULTS = results_path("audio_robustness.json")
+from .runner import RESULTS as RESULTS_DIR
+
+RESULTS = RESULTS_DIR / "audio_robustness.json"
 SAMPLING = SamplingConfig(sampler="ddim", ddim_steps=50, eta=0.0, seed=0)
 
 

@@ -8,7 +8,7 @@ with the default sampler by
     python -m benchmarks.ood_speech --model DIR --material paced --out PACED.json
 
 This script gathers the four files of each candidate (its ``model.json``, EVAL, OOD and PACED) into
-``diffgesture_lite/results/shipped_candidates.json``, with the targets' measures computed from
+``benchmarks/results/shipped_candidates.json``, with the targets' measures computed from
 them, so that the README's comparison of candidates comes from one file:
 
     python -m benchmarks.candidates --add NAME DIR EVAL.json OOD.json PACED.json [--add ...] [--readme README.md]
@@ -23,9 +23,10 @@ import json
 from pathlib import Path
 
 from diffgesture_lite.evaluate import write_between_markers
-from diffgesture_lite.resources import results_path
 
-RESULTS = results_path("shipped_candidates.json")
+from .runner import RESULTS as RESULTS_DIR
+
+RESULTS = RESULTS_DIR / "shipped_candidates.json"
 
 
 def entry(model_dir: str | Path, eval_json: str | Path, ood_json: str | Path, paced_json: str | Path) -> dict:

@@ -1,6 +1,6 @@
-"""Where a trained model's tremble comes from (see diffgesture_lite.diagnostics).
+"""Where a trained model's tremble comes from (see the tremble measurements of diffgesture_lite.metrics).
 
-    python -m benchmarks.diagnose [--model DIR] --name NAME   # -> diffgesture_lite/results/diagnostics_NAME.json
+    python -m benchmarks.diagnose [--model DIR] --name NAME   # -> benchmarks/results/diagnostics_NAME.json
 
 Writes the per-t denoising errors (own audio and another talk's audio), the jerk of x_t and of
 the x0 estimate along one guided DDPM-500 chain (smooth noise), and the final jerk when the
@@ -17,18 +17,19 @@ import torch
 
 from diffgesture_lite.checkpoint import load_model
 from diffgesture_lite.data import SyntheticCoSpeech
-from diffgesture_lite.diagnostics import error_by_t, jitter_along_chain, jitter_injected
-from diffgesture_lite.resources import results_path
+from diffgesture_lite.metrics import error_by_t, jitter_along_chain, jitter_injected
+
+from .runner import RESULTS as RESULTS_DIR
 
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped model)")
-    p.add_argument("--name", required=True, help="results go to diffgesture_lite/results/diagnostics_NAME.json "
+    p.add_argument("--name", required=True, help="results go to benchmarks/results/diagnostics_NAME.json "
                    "(notebook 09 reads paper_recipe and course_recipe)")
     p.add_argument("--n", type=int, default=64, help="test windows for the error curves")
     args = p.parse_args(argv)
-    out = results_path(f"diagnostics_{args.name}.json")
+    out = RESULTS_DIR / f"diagnostics_{args.name}.json"
     t = time.perf_counter()
     model = load_model(args.model)
     test = SyntheticCoSpeech("test", model.cfg.skeleton, n_talks=4)

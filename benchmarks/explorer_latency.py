@@ -4,7 +4,7 @@ its first answer within 8 s, a change of any setting fully answered within 1.5 s
 starting sampler, ``python -m diffgesture_lite demo`` within 20 s).
 
 Starts ``python -m diffgesture_lite explore`` on 127.0.0.1 and drives it with headless Chromium
-(Debian's ``chromium`` and ``chromium-driver``, through :mod:`diffgesture_lite.browser`):
+(Debian's ``chromium`` and ``chromium-driver``, through ``tests/support/browser.py``):
 
 * **first page** (``FIRST_PAGES`` times): with Voila's preheated kernel ready (it has run the
   notebook: imports, model, first answer drawn), a new browser opens the page; timed from the
@@ -42,7 +42,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from diffgesture_lite.browser import ExplorerPage, ExplorerServer, browser_missing, chrome
+from tests.support.browser import ExplorerPage, ExplorerServer, browser_missing, chrome
 
 from .report import row
 from .runner import ROOT, Options

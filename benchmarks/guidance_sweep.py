@@ -4,7 +4,7 @@ The shipped model on the whole synthetic test split with the paper's sampler (DD
 sampling t0 = 25), for s in {0, 1, 1.15, 1.5, 2, 3} (0: the null context alone, 1: the
 conditional model alone, 1.15: the authors' value) and two sampler seeds, so that the spread
 between seeds shows how much of a difference is noise. Every run of one seed starts from the same
-x_T. Notebook 04 reads ``diffgesture_lite/results/guidance_sweep.json``.
+x_T. Notebook 04 reads ``benchmarks/results/guidance_sweep.json``.
 
     python -m benchmarks.guidance_sweep [--model DIR] [--test-talks 10] [--seeds 0 1] [--guidance 0 1 1.15 ...]
     python -m benchmarks.guidance_sweep --table --readme README.md    # the README's table, from the results
@@ -28,9 +28,10 @@ from diffgesture_lite.checkpoint import load_model
 from diffgesture_lite.data import SyntheticCoSpeech
 from diffgesture_lite.evaluate import make_scorer, sample_split
 from diffgesture_lite.metrics import load_feature_extractor
-from diffgesture_lite.resources import results_path
 
-RESULTS = results_path("guidance_sweep.json")  # shipped: notebook 04 reads it
+from .runner import RESULTS as RESULTS_DIR
+
+RESULTS = RESULTS_DIR / "guidance_sweep.json"  # shipped: notebook 04 reads it
 GUIDANCE = (0.0, 1.0, 1.15, 1.5, 2.0, 3.0)
 SEEDS = (0, 1)
 METRICS = ("FGD", "BC", "Diversity", "acceleration", "jerk")

@@ -17,7 +17,7 @@ mean joint speed (larger gestures have larger jerk):
   its seams mean nothing untrained.
 
 The talk is ``make_talk(0, "test", seconds=60)`` (synthetic audio). Writes
-``diffgesture_lite/results/longseq_parallel.json``.
+``benchmarks/results/longseq_parallel.json``.
 
     OMP_NUM_THREADS=1 python -m benchmarks.longseq_parallel [--repeats 3] [--seconds 60] [--quick]
 """
@@ -41,11 +41,13 @@ from diffgesture_lite.config import preset
 from diffgesture_lite.data import make_talk, train_mean_dir
 from diffgesture_lite.longseq import PARALLEL_WINDOW_BATCH, WINDOW_MODES, generate_long, seam_jerk
 from diffgesture_lite.model import DiffGesture
-from diffgesture_lite.resources import PAPER_RECIPE_MODEL_PATH, results_path
+from diffgesture_lite.resources import PAPER_RECIPE_MODEL_PATH
 from diffgesture_lite.sampling import SamplingConfig
-from diffgesture_lite.skeleton import dirs_to_joints, normalize_dirs
+from diffgesture_lite.skeleton import dirs_to_joints
 
-RESULTS = results_path("longseq_parallel.json")
+from .runner import RESULTS as RESULTS_DIR
+
+RESULTS = RESULTS_DIR / "longseq_parallel.json"
 SAMPLERS = {"ddpm-500": SamplingConfig(), "ddim-50": SamplingConfig(sampler="ddim", ddim_steps=50)}
 # (preset, sampler, what is measured)
 RUNS = (("tiny", "ddpm-500", "speed+seams"), ("tiny", "ddim-50", "speed+seams"),
@@ -85,7 +87,7 @@ def run_one(model, audio, sampling: SamplingConfig, repeats: int, seams: bool) -
             poses = generate_long(model, audio, sampling=sampling.replace(seed=r), windows=mode)   # (T, C)
             times[mode].append(time.perf_counter() - t)
             if seams:
-                dirs = normalize_dirs(poses + model.mean_dir, model.cfg.skeleton)
+                dirs = model.to_directions(poses)
                 sj = seam_jerk(dirs, model.cfg.skeleton)
                 ratios[mode].append(sj["ratio"])
                 for k in ("seam", "elsewhere"):

@@ -29,7 +29,7 @@ Two sets of material (:data:`MATERIALS`), the same twelve texts in the same twel
 Material: ``python -m benchmarks.ood_speech --make [--material paced]`` writes the WAVs to
 ``benchmarks/ood_speech/`` (``ood_speech_paced/``; needs espeak-ng and sox; the files are
 committed, so the check itself needs neither). ``python -m benchmarks.ood_speech [--model DIR]
-[--material paced]`` writes ``diffgesture_lite/results/ood_speech.json``
+[--material paced]`` writes ``benchmarks/results/ood_speech.json``
 (``ood_speech_paced.json``).
 """
 
@@ -46,15 +46,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from diffgesture_lite.resources import results_path
+from .runner import RESULTS as RESULTS_DIR
 
 HERE = Path(__file__).resolve().parent
 # name -> folder of WAVs, espeak speed factor, pause between words (ms), results JSON (shipped:
 # notebook 09 and benchmarks.targets read them)
 MATERIALS = {
-    "dense": dict(folder=HERE / "ood_speech", rate=1.0, word_gap_ms=0, results=results_path("ood_speech.json")),
+    "dense": dict(folder=HERE / "ood_speech", rate=1.0, word_gap_ms=0, results=RESULTS_DIR / "ood_speech.json"),
     "paced": dict(folder=HERE / "ood_speech_paced", rate=0.85, word_gap_ms=150,
-                  results=results_path("ood_speech_paced.json")),
+                  results=RESULTS_DIR / "ood_speech_paced.json"),
 }
 MATERIAL = MATERIALS["dense"]["folder"]
 

@@ -22,10 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from diffgesture_lite.ablations import seed_values
 from diffgesture_lite.data import FPS, N_POSES, STRIDE
 from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE, write_between_markers
-from diffgesture_lite.resources import asset_path, results_path
+from diffgesture_lite.resources import asset_path
+
+from .ablations import seed_values
+from .runner import RESULTS as RESULTS_DIR
 
 HERE = Path(__file__).resolve().parent
 README = HERE.parent / "README.md"
@@ -39,7 +41,7 @@ PAPER_TABLE2_FGD = {"000": 12.542, "001": 10.275, "010": 3.474, "100": 1.506, "0
 
 
 def _results(name: str) -> dict:
-    return json.loads(results_path(name).read_text())
+    return json.loads((RESULTS_DIR / name).read_text())
 
 
 def _bench(name: str) -> dict:
@@ -91,7 +93,7 @@ def recipe_intro() -> str:
         f"The same tiny network trained with the paper's recipe (epsilon prediction, `[beta_t, sin, cos]` "
         f"time input, mean subtraction, constant lr) trembles: its jerk is {c['jerk_final'] / c['jerk_truth']:.1f}x "
         f"the ground truth's after {info['steps']:,} steps (`diffgesture_lite/assets/tiny_paper_model`, kept for "
-        f"notebooks 05 and 09; `diffgesture_lite/results/diagnostics_paper_recipe.json`), and at "
+        f"notebooks 05 and 09; `benchmarks/results/diagnostics_paper_recipe.json`), and at "
         f"{paper['steps']:,} steps its FGD with another talk's audio is {paper['fgd_ratio_own_other']:.2f}x its FGD "
         f"with a window's own audio: it does not use the audio.")
 
@@ -207,7 +209,7 @@ def findings() -> str:
         f"{me['jerk'] / gt['jerk']:.2f}x the ground truth's, Diversity {me['Diversity'] / gt['Diversity']:.2f}x; "
         f"FGD {me['FGD']:.2f} against {null['FGD']:.1f} for the null-context control. The paper-recipe model "
         f"ends at {chain['jerk_final'] / chain['jerk_truth']:.1f}x the ground truth's jerk "
-        "(`diffgesture_lite/results/diagnostics_paper_recipe.json`, notebook 09): its x0 estimate is already "
+        "(`benchmarks/results/diagnostics_paper_recipe.json`, notebook 09): its x0 estimate is already "
         f"{x0_100:.1f}x as jerky as the data at t = 100 and gets smoother along the rest of the chain, but not "
         f"smooth: the tremble is left unremoved, and switching off all sampler noise below t = 100 removes only "
         f"{100 * quiet:.0f}% of its jerk.",
@@ -227,7 +229,7 @@ def findings() -> str:
         f"{_span(wordless['FGD_draws'])}), a ratio of {wordless['FGD'] / oracle['FGD']:.2f} against "
         f"{oracle['FGD']:.2f}. Ours, {me['FGD']:.2f}, is {me['FGD'] - wordless['FGD']:.2f} above that floor, and "
         f"its ratio against the oracle's other-audio FGD is {strict:.3f}. FGD moves with the sampling seed: "
-        "with seed 1 (`evaluate --seed 1`, `diffgesture_lite/results/eval_tiny_seed1.json`) the model scores "
+        "with seed 1 (`evaluate --seed 1`, `benchmarks/results/eval_tiny_seed1.json`) the model scores "
         f"{ev1[ME]['FGD']:.2f} with its own audio and {ev1[OTHER]['FGD']:.2f} with the other, ratio "
         f"{ratio1:.2f}, so the target {holds(ratio1)} at seed 1 as it {holds(ratio)} at seed 0; by the "
         f"stricter count against the oracle ({strict1:.2f} at seed 1) it {holds(strict1)} at seed 1. BC, which "
@@ -262,7 +264,7 @@ def findings() -> str:
         "varied`: pitch, formants per vowel, fricatives, breath, room noise), trained like the 8,000-step model: "
         f"{varied_ood['margin']:+.3f} (standard error {varied_ood['margin_se']:.3f}) on the same clips, validation "
         f"loss {varied['final_val_loss']:.4f} against {cand[NO_EMA]['final_val_loss']:.4f}, FGD "
-        f"{varied['rows'][ME]['FGD']:.2f} (`diffgesture_lite/results/*_varied_voice.json`; not shipped).",
+        f"{varied['rows'][ME]['FGD']:.2f} (`benchmarks/results/*_varied_voice.json`; not shipped).",
         "- **The stabilizer has little left to do on the shipped model.** With the course's recipe every "
         f"strategy, ramp and t0 of `python -m benchmarks.stabilizer_sweep` gives jerk, FGD and BC within "
         f"{100 * spread['jerk']:.1f}%, {100 * spread['FGD']:.1f}% and {100 * spread['BC']:.1f}% of each other "
@@ -279,7 +281,7 @@ def findings() -> str:
         f"{paper_ood['bc_own']:.2f} with its own audio and {paper_ood['bc_other']:.2f} with another clip's on "
         "unheard speech: high, and blind to the audio.",
         f"- **The ablations** (Tables 2 and 3, notebook 08): re-run with the course's recipe, {steps_abl:,} "
-        "steps a setting, seeds 0 and 1 (`diffgesture_lite/results/ablations.json`); a claim counts only if it "
+        "steps a setting, seeds 0 and 1 (`benchmarks/results/ablations.json`); a claim counts only if it "
         "holds in every pair of seeds (`ablations.seed_margin`). The paper's main claim holds: every setting "
         f"with audio or text beats both settings without either by {rich_margin:.1f}x or more on FGD in every "
         f"seed (audio alone {_span(ctx['100'])} against {_span(ctx['000'])} with no context). Two orderings do "
@@ -341,7 +343,7 @@ def longseq_note() -> str:
         "each window's seed frames tied to its neighbour's overlapping frames at every step, as EDGE does for "
         "long dance) or `--windows sequential` (the paper's: one window after another). On a 60 s talk, 2 "
         f"threads, {len(runs['tiny ddpm-500']['speedup']['values'])} alternated repeats (`python -m "
-        "benchmarks.longseq_parallel`, `diffgesture_lite/results/longseq_parallel.json`), parallel is "
+        "benchmarks.longseq_parallel`, `benchmarks/results/longseq_parallel.json`), parallel is "
         f"{speed('tiny ddpm-500')} faster for the shipped `tiny` at DDPM-500 (the 2.5x target is "
         f"{'met' if tiny >= 2.5 else 'missed'}), {speed('tiny ddim-50')} at DDIM-50, and {speed('ted_gesture ddim-50')} "
         f"for a randomly initialised `ted_gesture` at DDIM-50 ({'met' if ted >= 2.5 else 'missed: its forward is bound by arithmetic, so a batch of windows costs nearly as much per window as one'}). "

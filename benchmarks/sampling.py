@@ -57,15 +57,15 @@ def _denoiser_replaced(model, module):
 def measure_batch(model, ds: SyntheticCoSpeech, B: int, repeats: int, stand_in_repeats: int) -> dict:
     """Clips/s of DDPM-500 and DDIM-50 at batch B, and the DDPM sampler's overhead per step."""
     cfg, T = model.cfg, model.schedule.num_steps
-    seed, audio = ds.poses[:B, : cfg.n_pre_poses], ds.audio[:B]      # (B, 4, C), (B, 36267)
+    seed_poses, audio = ds.poses[:B, : cfg.n_pre_poses], ds.audio[:B]   # (B, 4, C), (B, 36267)
     gen = torch.Generator()
 
     def sample(sampler: str, ddim_steps: int = 50):
         gen.manual_seed(0)
-        return model.sample(seed, audio, sampler=sampler, ddim_steps=ddim_steps, generator=gen)
+        return model.sample(seed_poses, audio, sampler=sampler, ddim_steps=ddim_steps, generator=gen)
 
     with torch.no_grad():
-        ctx = model.context(seed, audio)
+        ctx = model.context(seed_poses, audio)
         both = torch.cat([ctx, model.null(B)], 0)                    # (2B, N, ctx_dim)
         x2 = torch.randn(2 * B, cfg.n_poses, cfg.pose_dim)           # (2B, N, C)
         beta2 = model.schedule.betas[torch.full((2 * B,), T // 2)]   # (2B,)
@@ -77,7 +77,7 @@ def measure_batch(model, ds: SyntheticCoSpeech, B: int, repeats: int, stand_in_r
         sample("ddim", ddim_steps=2)                                 # warm-up
         times = {"ddim50": time_repeats(lambda: sample("ddim", 50), repeats, warmup=0)}
         times.update(time_interleaved({"sample": lambda: sample("ddpm"), "bare": bare,
-                                       "context": lambda: model.context(seed, audio)}, repeats, warmup=0))
+                                       "context": lambda: model.context(seed_poses, audio)}, repeats, warmup=0))
         with _denoiser_replaced(model, _StandIn(torch.randn(2 * B, cfg.n_poses, cfg.pose_dim))):
             times["stand_in"] = time_repeats(lambda: sample("ddpm"), stand_in_repeats, warmup=1)
     s = {k: stats(v) for k, v in times.items()}

@@ -1,4 +1,4 @@
-"""site_build: wall time of ``python -m diffgesture_lite site`` (target: 6 minutes on 2 cores).
+"""site_build: wall time of ``python docs/build.py`` (target: 6 minutes on 2 cores).
 
 Builds the whole course site into a temporary folder in a subprocess, as a user or CI does:
 every notebook executed by myst-nb (two at a time, one thread each), then Sphinx writes the
@@ -32,7 +32,7 @@ def run(opts: Options) -> dict:
     selection = opts.pick([], ["00"])
     load_start = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="diffgesture_site_") as tmp:
-        cmd = [*_pin(), sys.executable, "-m", "diffgesture_lite", "site", "--out", str(Path(tmp) / "site"),
+        cmd = [*_pin(), sys.executable, "docs/build.py", "--out", str(Path(tmp) / "site"),
                *(["--notebooks", *selection] if selection else [])]
         env = dict(os.environ, OMP_NUM_THREADS="1")
         t = time.perf_counter()

@@ -4,7 +4,7 @@ Naive noise, thresholding and smooth sampling with every ramp of
 :data:`diffgesture_lite.stabilizer.RAMPS` (the authors' quadratic, linear, cosine) at
 t0 in {10, 25, 50, 100}, all DDPM-500 with guidance 1.15 from the same x_T (seed 0), on the
 synthetic test split: acceleration and jerk (joint positions), FGD, BC and Diversity, and the
-jerk relative to naive sampling. Notebook 05 reads ``diffgesture_lite/results/stabilizer_sweep.json``.
+jerk relative to naive sampling. Notebook 05 reads ``benchmarks/results/stabilizer_sweep.json``.
 
     python -m benchmarks.stabilizer_sweep [--model DIR] [--test-talks 10]
 """
@@ -22,9 +22,10 @@ from diffgesture_lite.checkpoint import load_model
 from diffgesture_lite.data import SyntheticCoSpeech
 from diffgesture_lite.evaluate import make_scorer, sample_split
 from diffgesture_lite.metrics import load_feature_extractor
-from diffgesture_lite.resources import results_path
 
-RESULTS = results_path("stabilizer_sweep.json")  # shipped: notebook 05 reads it
+from .runner import RESULTS as RESULTS_DIR
+
+RESULTS = RESULTS_DIR / "stabilizer_sweep.json"  # shipped: notebook 05 reads it
 T0S = (10, 25, 50, 100)
 RAMPS = ("quadratic", "linear", "cosine")
 GUIDANCE = 1.15

@@ -2,8 +2,8 @@
 
     python -m benchmarks.targets [--readme README.md]
 
-Reads ``diffgesture_lite/results/eval_tiny.json`` (``python -m diffgesture_lite evaluate``),
-``diffgesture_lite/results/ood_speech.json`` and ``ood_speech_paced.json`` (``python -m
+Reads ``benchmarks/results/eval_tiny.json`` (``python -m diffgesture_lite evaluate``),
+``benchmarks/results/ood_speech.json`` and ``ood_speech_paced.json`` (``python -m
 benchmarks.ood_speech [--material paced]``),
 ``benchmarks/results/stabilizer_effect.json`` and ``train_speed.json`` (``python -m benchmarks``)
 and the size of the shipped files, and writes the table between ``<!-- targets:start -->`` and
@@ -17,7 +17,9 @@ import json
 from pathlib import Path
 
 from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE, write_between_markers
-from diffgesture_lite.resources import DEFAULT_MODEL_PATH, results_path
+from diffgesture_lite.resources import DEFAULT_MODEL_PATH
+
+from .runner import RESULTS as RESULTS_DIR
 
 HERE = Path(__file__).resolve().parent
 
@@ -34,7 +36,7 @@ def rows() -> list[tuple[str, str, float | None, bool | None, str]]:
         met = None if value is None else (value <= bound if op == "<=" else value >= bound)
         out.append((measure, f"{op} {bound:g}", value, met, note, fmt))
 
-    ev = _load(results_path("eval_tiny.json"))
+    ev = _load(RESULTS_DIR / "eval_tiny.json")
     if ev:
         r = ev["rows"]
         gt, me, other = r["ground truth"], r["DiffGesture (tiny)"], r["control: other window's audio"]
@@ -52,7 +54,7 @@ def rows() -> list[tuple[str, str, float | None, bool | None, str]]:
             f"{me['BC']:.3f} - {other['BC']:.3f}", fmt="{:.3f}")
         add("Diversity / ground truth's", ">=", 0.8, me["Diversity"] / gt["Diversity"])
     for key, label in (("ood_speech.json", "dense"), ("ood_speech_paced.json", "paced")):
-        ood = _load(results_path(key))
+        ood = _load(RESULTS_DIR / key)
         if ood:
             rate = f", {ood['onsets_per_second']:.1f} onsets/s" if "onsets_per_second" in ood else ""
             add(f"speech it never heard (espeak-ng + sox, {label}{rate}): BC own - BC other clip's audio", ">=", 0.05,

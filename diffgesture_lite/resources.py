@@ -1,12 +1,16 @@
-"""The files the package ships, found as package data (``importlib.resources``).
+"""The files the package ships, found as package data (``importlib.resources``), and the
+repository's committed results.
 
-The trained tiny model (``assets/tiny_model/``: ``model.safetensors``, ``model.json``,
-``history.json``), the same network trained with the paper's recipe (``assets/tiny_paper_model/``,
-for the lessons of notebooks 05 and 09), the FGD pose auto-encoder (``assets/pose_ae.safetensors`` / ``.json``) and the
-committed results the course reads (``results/ablations.json``, ``results/eval_tiny.json``) live
-inside the package, so a wheel or a non-editable install carries them and ``diffgesture-lite
-demo`` runs from any directory. The repository's top-level ``assets/`` keeps what the course only
-shows (the demo GIF).
+The package ships what a student's code loads: the trained tiny model (``assets/tiny_model/``:
+``model.safetensors``, ``model.json``, ``history.json``), the same network trained with the
+paper's recipe (``assets/tiny_paper_model/``, for the lessons of notebooks 05 and 09) and the FGD
+pose auto-encoder (``assets/pose_ae.safetensors`` / ``.json``), so a wheel or a non-editable
+install carries them and ``diffgesture-lite demo`` runs from any directory.
+
+How the README's and the notebooks' numbers were made lives in the repository, not in the package:
+the experiments and their committed results are in ``benchmarks/`` (``benchmarks/results/*.json``).
+:func:`results_path` finds them from a checkout (``pip install -e .``, the README's install), the
+way the notebooks run; from a wheel it says that they are not there.
 
 Paths are returned as :class:`pathlib.Path`: the package is always installed as files (a wheel
 unpacks), and the checkpoint loaders read folders and several files side by side.
@@ -18,7 +22,7 @@ import json
 from importlib.resources import files
 from pathlib import Path
 
-__all__ = ["package_path", "asset_path", "results_path", "read_results", "DEFAULT_MODEL_PATH", "DEFAULT_AE_PATH",
+__all__ = ["package_path", "asset_path", "repo_path", "results_path", "benchmark_module", "read_results", "DEFAULT_MODEL_PATH", "DEFAULT_AE_PATH",
            "PAPER_RECIPE_MODEL_PATH"]
 
 
@@ -32,9 +36,48 @@ def asset_path(*parts: str) -> Path:
     return package_path("assets", *parts)
 
 
+def repo_path(*parts: str) -> Path:
+    """A path in the repository checkout the package is imported from (an editable install).
+
+    The notebooks read the experiments of ``benchmarks/`` and their results there. Raises a
+    FileNotFoundError that says so when the package is not a checkout's (a wheel in site-packages).
+    """
+    root = package_path().parent
+    if not (root / "benchmarks" / "results").is_dir():
+        raise FileNotFoundError(f"{root} is not a diffgesture_lite repository checkout (no benchmarks/results/): "
+                                "the experiments and their results come with a clone of the repository, "
+                                "installed with `pip install -e .`")
+    return root.joinpath(*parts)
+
+
 def results_path(name: str) -> Path:
-    """A committed result file the package reads, e.g. ``results_path("ablations.json")``."""
-    return package_path("results", name)
+    """A committed result of the repository's benchmarks, e.g. ``results_path("ablations.json")``
+    (``benchmarks/results/ablations.json``)."""
+    return repo_path("benchmarks", "results", name)
+
+
+def benchmark_module(name: str):
+    """A module of the repository's ``benchmarks/``, imported from the checkout (as notebooks 08
+    and 09 import the experiments whose results they read: ``benchmark_module("ablations")``).
+
+    The folder is imported as the package ``benchmarks`` without changing ``sys.path``; a
+    ``benchmarks`` package already imported from elsewhere is an ImportError.
+    """
+    import importlib
+    import importlib.util
+    import sys
+
+    folder = repo_path("benchmarks")
+    loaded = sys.modules.get("benchmarks")
+    if loaded is None:
+        spec = importlib.util.spec_from_file_location("benchmarks", folder / "__init__.py",
+                                                      submodule_search_locations=[str(folder)])
+        loaded = importlib.util.module_from_spec(spec)
+        sys.modules["benchmarks"] = loaded
+        spec.loader.exec_module(loaded)
+    elif Path(str(loaded.__file__)).resolve().parent != folder.resolve():
+        raise ImportError(f"a package named benchmarks is already imported from {loaded.__file__}, not {folder}")
+    return importlib.import_module(f"benchmarks.{name}")
 
 
 def read_results(path: str | Path, made_by: str) -> dict:

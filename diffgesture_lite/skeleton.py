@@ -5,7 +5,8 @@ set of *unit direction vectors* of the skeleton's bones, flattened: ``pose_dim =
 (27 for TED Gesture, 126 for TED Expressive). Joint positions come back by walking the bones from
 the root (joint 0, placed at the origin) and scaling each direction by the bone's length.
 The model works on *mean-subtracted* direction vectors: the dataset's mean pose is removed before
-training and added back before anything is drawn or measured.
+training (:class:`~diffgesture_lite.data.SyntheticCoSpeech`) and added back before anything is drawn
+or measured (:meth:`DiffGesture.to_directions` for a model's samples).
 
 Everything here is batched over any leading dimensions and accepts numpy arrays or torch tensors
 (the result has the type of the input).
@@ -21,6 +22,7 @@ import numpy as np
 import torch
 
 __all__ = [
+    "draw_filmstrip",
     "Skeleton",
     "TED_GESTURE",
     "TED_EXPRESSIVE",
@@ -28,8 +30,6 @@ __all__ = [
     "dirs_to_joints",
     "joints_to_dirs",
     "normalize_dirs",
-    "mean_subtract",
-    "add_mean",
     "draw_pose",
     "draw_sequence",
     "animate",
@@ -236,20 +236,6 @@ def joints_to_dirs(joints, skeleton: Skeleton | str = TED_GESTURE):
         n = np.sqrt((v * v).sum(-1, keepdims=True))
         v = np.where(n > _EPS, v / np.maximum(n, _EPS), 0.0)
     return v.reshape(*v.shape[:-2], sk.pose_dim)
-
-
-def mean_subtract(dirs, mean_dir):
-    """Model space: subtract the dataset's mean direction vector, (..., C) - (C,)."""
-    if dirs.shape[-1] != mean_dir.shape[-1]:
-        raise ValueError(f"mean_dir has {mean_dir.shape[-1]} dims, poses have {dirs.shape[-1]}")
-    return dirs - mean_dir
-
-
-def add_mean(poses, mean_dir):
-    """Back from model space: add the dataset's mean direction vector, (..., C) + (C,)."""
-    if poses.shape[-1] != mean_dir.shape[-1]:
-        raise ValueError(f"mean_dir has {mean_dir.shape[-1]} dims, poses have {poses.shape[-1]}")
-    return poses + mean_dir
 
 
 # ----------------------------------------------------------------------------------------------
@@ -509,3 +495,48 @@ def save_gif(anim, path, fps: int = 15) -> str:
     path.parent.mkdir(parents=True, exist_ok=True)
     anim.save(str(path), writer=PillowWriter(fps=fps))
     return str(path)
+
+
+def draw_filmstrip(snapshots: dict, model, clip: int = 0, frame: int = 20, axes=None, label: str | None = None,
+                   joint: str = "right_wrist", ylim=(-1.0, 0.9)):
+    """Draw :func:`~diffgesture_lite.metrics.chain_snapshots` of one clip: three rows, one column per t.
+
+    Row 1: x_t at ``frame`` (the bones renormalised, so even noise draws as a skeleton) over the
+    final sample's pose in grey; row 2: the x0 estimate from that x_t; row 3: the ``joint``'s
+    height over the frames, x_t (red), the estimate (blue) and the final sample (grey), with
+    ``frame`` dotted. ``axes``: a (3, S) array of matplotlib axes (default: a new figure);
+    ``label`` prefixes the first column's titles (e.g. the model's name). Returns the axes.
+    """
+    import matplotlib.pyplot as plt
+
+    sk = get_skeleton(model.cfg.skeleton)
+    ts = snapshots["t"]
+    if axes is None:
+        _, axes = plt.subplots(3, len(ts), figsize=(1.75 * len(ts), 5.6), squeeze=False,
+                               gridspec_kw={"height_ratios": [1, 1, 0.8]})
+    if getattr(axes, "shape", None) != (3, len(ts)):
+        raise ValueError(f"axes must be a (3, {len(ts)}) array, got {getattr(axes, 'shape', type(axes))}")
+    wrist = sk.joint_names.index(joint)
+
+    def joints(poses):                                                        # (N, C) -> (N, J, 3)
+        return dirs_to_joints(model.to_directions(poses), sk)
+
+    final = joints(snapshots["sample"][clip])
+    for c, t in enumerate(ts):
+        j_t, j_0 = joints(snapshots["x_t"][c, clip]), joints(snapshots["x0_hat"][c, clip])
+        for r, j in ((0, j_t), (1, j_0)):
+            draw_pose(final[frame], sk, ax=axes[r, c], color="0.82", lw=4)   # the final sample, grey
+            draw_pose(j[frame], sk, ax=axes[r, c])
+        prefix = f"{label}: " if label and c == 0 else ""
+        axes[0, c].set_title(f"{prefix}$x_{{{t}}}$", fontsize=9)
+        axes[1, c].set_title(rf"$\hat x_0$ from $x_{{{t}}}$", fontsize=9)
+        ax = axes[2, c]
+        ax.plot(final[:, wrist, 1], color="0.7", lw=2.5)
+        ax.plot(j_t[:, wrist, 1], color="tab:red", lw=0.8)
+        ax.plot(j_0[:, wrist, 1], color="tab:blue", lw=1.2)
+        ax.axvline(frame, color="0.8", lw=0.6, ls=":")
+        ax.set(ylim=ylim, xlabel="frame")
+        if c:
+            ax.set_yticklabels([])
+    axes[2, 0].set_ylabel(f"{joint.replace('_', ' ')} height")
+    return axes

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from diffgesture_lite.ablations import (
+from benchmarks.ablations import (
     load_results,
     run_name,
     runs,

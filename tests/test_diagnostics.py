@@ -8,8 +8,8 @@ import torch
 from torch.testing import assert_close
 
 from diffgesture_lite import DiffGesture, preset
-from diffgesture_lite.diagnostics import chain_snapshots, draw_filmstrip, jitter_along_chain
-from diffgesture_lite.skeleton import dirs_to_joints, get_skeleton
+from diffgesture_lite.metrics import chain_snapshots, jitter_along_chain
+from diffgesture_lite.skeleton import dirs_to_joints, draw_filmstrip, get_skeleton
 
 TS = (50, 20, 5, 1, 0)
 GUIDANCE = 1.15

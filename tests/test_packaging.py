@@ -95,7 +95,7 @@ def test_project_metadata():
 
 SHIPPED = ("diffgesture_lite/assets/tiny_model/model.safetensors", "diffgesture_lite/assets/tiny_model/model.json",
            "diffgesture_lite/assets/pose_ae.safetensors", "diffgesture_lite/assets/pose_ae.json",
-           "diffgesture_lite/results/ablations.json", "diffgesture_lite/py.typed")
+           "diffgesture_lite/assets/tiny_paper_model/model.safetensors", "diffgesture_lite/py.typed")
 
 
 def test_package_data_declared_in_pyproject_exists():
@@ -131,7 +131,9 @@ def test_wheel_installs_and_generates_from_another_directory(tmp_path):
     assert set(SHIPPED) <= names, sorted(set(SHIPPED) - names)
     modules = {p.relative_to(src).as_posix() for p in (src / "diffgesture_lite").rglob("*.py")}   # subpackages too
     assert modules <= names and "diffgesture_lite/course/ex08.py" in modules, sorted(modules - names)
-    assert not any(n.startswith(("tests/", "benchmarks/", "notebooks/")) for n in names)
+    assert not {"diffgesture_lite/site.py", "diffgesture_lite/browser.py"} & names   # tooling: docs/, tests/support/
+    assert not any(n.startswith(("tests/", "benchmarks/", "notebooks/", "docs/", "diffgesture_lite/results/"))
+                   for n in names)                         # the package is the method; results live in benchmarks/
     site = tmp_path / "site"
     subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(wheel)], check=True,
                    capture_output=True, text=True, env=env, timeout=180)
@@ -149,6 +151,10 @@ def test_wheel_installs_and_generates_from_another_directory(tmp_path):
                            cwd=elsewhere, env=run_env, capture_output=True, text=True, timeout=120)
     module_file, model_dir = where.stdout.split()
     assert Path(module_file).is_relative_to(site) and Path(model_dir).is_relative_to(site), where.stdout
+    no_repo = subprocess.run([sys.executable, "-c", "from diffgesture_lite.resources import results_path; "
+                              "results_path('eval_tiny.json')"], cwd=elsewhere, env=run_env, capture_output=True,
+                             text=True, timeout=120)
+    assert no_repo.returncode == 1 and "not a diffgesture_lite repository checkout" in no_repo.stderr, no_repo.stderr
     r = subprocess.run([sys.executable, "-m", "diffgesture_lite", "generate", "--audio", "speech.wav", "--out",
                         "g.npz", "--sampler", "ddim", "--ddim-steps", "3"],
                        cwd=elsewhere, env=run_env, capture_output=True, text=True, timeout=180)
@@ -309,7 +315,28 @@ def test_the_private_access_guard_can_fail():
     assert not private_uses("import diffgesture_lite as dg\ndg.metrics.fgd\nx = object()\nx._private")
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "benchmarks").glob("*.py")) + NOTEBOOKS,
+TOOLING = [ROOT / "docs" / "build.py", *sorted((ROOT / "tests" / "support").glob("*.py"))]
+
+
+def test_the_package_imports_none_of_the_repository_tooling():
+    """The site builder (docs/build.py) and the browser driver (tests/support/) are not installed:
+    no module of the package may import them, nor anything else of docs/, tests/ or benchmarks/."""
+    import ast
+
+    assert all(p.is_file() for p in TOOLING) and len(TOOLING) >= 2
+    found = []
+    for path in sorted((ROOT / "diffgesture_lite").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
+            found += [f"{path.relative_to(ROOT)}: {n}" for n in names
+                      if n.split(".")[0] in ("docs", "tests", "benchmarks")]
+    assert not found, found
+    for gone in ("site.py", "browser.py"):
+        assert not (ROOT / "diffgesture_lite" / gone).exists(), gone
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "benchmarks").glob("*.py")) + NOTEBOOKS + TOOLING,
                          ids=lambda p: p.name)
 def test_benchmarks_and_notebooks_use_no_private_names_of_the_package(path):
     if path.suffix == ".ipynb":
@@ -321,3 +348,17 @@ def test_benchmarks_and_notebooks_use_no_private_names_of_the_package(path):
     else:
         source = path.read_text()
     assert not private_uses(source), (path.name, private_uses(source))
+
+
+def test_results_and_experiments_are_found_in_the_checkout():
+    """The committed results and the experiments live in benchmarks/, not in the package; the
+    notebooks find them through resources (the wheel test shows the error away from a checkout)."""
+    from diffgesture_lite import resources
+
+    assert resources.results_path("eval_tiny.json") == ROOT / "benchmarks" / "results" / "eval_tiny.json"
+    assert resources.results_path("eval_tiny.json").is_file()
+    abl = resources.benchmark_module("ablations")
+    assert Path(abl.__file__).resolve() == (ROOT / "benchmarks" / "ablations.py").resolve()
+    assert not (ROOT / "diffgesture_lite" / "results").exists()
+    for gone in ("ablations", "recipe", "diagnostics"):
+        assert importlib.util.find_spec(f"diffgesture_lite.{gone}") is None, gone

@@ -11,7 +11,7 @@ from diffgesture_lite.augment import AudioAugment
 from diffgesture_lite.checkpoint import load_model, save_model
 from diffgesture_lite.config import COURSE_RECIPE, ModelConfig
 from diffgesture_lite.denoiser import TimeEmbedding, sinusoidal_features, time_embedding
-from diffgesture_lite.diagnostics import error_by_t
+from diffgesture_lite.metrics import error_by_t
 from diffgesture_lite.train import EMA, RECIPES, lr_factor, train
 
 

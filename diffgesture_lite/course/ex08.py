@@ -28,12 +28,9 @@ def _check_08_1(fn):
 def _check_08_2(fn):
     from scipy.stats import spearmanr
 
-    from ..ablations import CONTEXTS, PAPER_TABLE2, load_results
-
     rng = np.random.default_rng(0)
-    res = load_results()
-    cases = {"Table 2's FGD, paper vs ours": ([PAPER_TABLE2[c][0] for c in CONTEXTS],
-                                             [res[f"transformer-{c}"]["metrics"]["FGD"] for c in CONTEXTS]),
+    fgd = rng.lognormal(0.5, 0.8, 8)                      # eight settings' FGD, as Table 2 has
+    cases = {"eight settings' FGD against a noisy copy": (fgd, fgd * rng.lognormal(0.0, 0.5, 8)),
              "12 random pairs": (rng.normal(size=12), rng.normal(size=12)),
              "15 integers with ties": (rng.integers(0, 5, 15).astype(float), rng.integers(0, 4, 15).astype(float)),
              "a reversed order": (np.arange(6.0), np.arange(6.0)[::-1] ** 2)}
