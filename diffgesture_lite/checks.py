@@ -1,5 +1,6 @@
-"""Checks and error types shared by several modules, in a leaf module that imports nothing of the
-package (so that the modules using them need not import each other).
+"""Checks, error types and the :class:`Registry` of named choices shared by several modules, in a
+leaf module that imports nothing of the package (so that the modules using them need not import
+each other).
 
 Each error is a ``ValueError``: raised before any work for a setting or a state that cannot be
 used, so the command line can report it as the user's mistake (exit status 2, one line).
@@ -10,8 +11,8 @@ from __future__ import annotations
 import math
 import numbers
 
-__all__ = ["TrainSetupError", "SettingError", "AudioError", "PathError", "RANGES", "check_guidance", "check_eta",
-           "check_ddim_steps", "check_dpmpp_steps", "check_seed"]
+__all__ = ["TrainSetupError", "SettingError", "AudioError", "PathError", "Registry", "RANGES", "check_guidance",
+           "check_eta", "check_ddim_steps", "check_dpmpp_steps", "check_seed"]
 
 
 class TrainSetupError(ValueError):
@@ -30,6 +31,33 @@ class AudioError(ValueError):
 class PathError(ValueError):
     """An output path that cannot be written as asked (a folder, an existing file without
     ``--overwrite``, a folder that cannot be written)."""
+
+
+class Registry(dict):
+    """Names -> what each name builds, in one dict that is also the list of the names.
+
+    The package's choices (noise strategies, ramps, denoiser backbones, training recipes) are each
+    one Registry: the code that builds a thing looks its name up here, and the command line's
+    ``choices``, the explorer's options and the error messages iterate the same dict, so a new
+    entry is one line and nothing else has to agree with it. ``str()`` is the tuple of the names
+    (what an error message shows); :meth:`lookup` is the entry of a name, or a SettingError.
+    """
+
+    def __init__(self, what: str, entries):
+        super().__init__(entries)
+        self.what = what    # what one entry is, for messages: "noise strategy", "backbone", ...
+
+    def __str__(self) -> str:
+        return str(tuple(self))
+
+    def __repr__(self) -> str:
+        return f"Registry({self.what!r}, {dict.__repr__(self)})"
+
+    def lookup(self, name):
+        """The entry of ``name``, or a SettingError naming the choices."""
+        if not isinstance(name, str) or name not in self:
+            raise SettingError(f"unknown {self.what} {name!r}; expected one of {self}")
+        return self[name]
 
 
 # the sane range of every number (inclusive); "T" = the model's diffusion steps (see diffgesture_lite.sampling)

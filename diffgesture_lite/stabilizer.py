@@ -22,7 +22,10 @@ same numbers as thresholding for the same generator.
 
 Words: a *strategy* is one of the rules above (a :class:`NoiseStrategy`, or its name in
 :data:`STRATEGIES`); a *ramp* is the function sigma_a1(t) of smooth sampling (a name in
-:data:`RAMPS` or a callable ``f(t, t0)``). "Schedule" is kept for the DDPM variance schedule of
+:data:`RAMPS` or a callable ``f(t, t0)``). Both are registries
+(:class:`~diffgesture_lite.checks.Registry`): :data:`STRATEGIES` maps a name to its class, which
+says which settings it uses (``uses``) and builds itself from them (``from_settings``), so
+:func:`make_strategy`, the command line's choices and the explorer's controls all read it. "Schedule" is kept for the DDPM variance schedule of
 :mod:`diffgesture_lite.diffusion`, and "noise" for the training target eps.
 """
 
@@ -34,7 +37,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from .checks import SettingError
+from .checks import Registry, SettingError
 from .clip import N_POSES
 
 __all__ = ["NoiseStrategy", "Naive", "Constant", "Thresholding", "Smooth", "RAMPS", "make_strategy",
@@ -60,18 +63,26 @@ def _step(t, t0):
     return 1.0 if t <= t0 else 0.0
 
 
-RAMPS: dict[str, Callable[[float, float], float]] = {
-    "quadratic": _quadratic, "linear": _linear, "cosine": _cosine, "step": _step}
+RAMPS: Registry = Registry("smooth-sampling ramp", {
+    "quadratic": _quadratic, "linear": _linear, "cosine": _cosine, "step": _step})   # name -> f(t, t0)
 
 
 class NoiseStrategy:
     """z(t) for one reverse step: ``sample(shape, t, generator) -> (B, N, C)``.
 
     Subclasses define :meth:`sigma_a1`; the table of sigma_a1 over t = 0..T is precomputed and
-    validated once (within [0, 1] and non-increasing in t).
+    validated once (within [0, 1] and non-increasing in t). ``uses`` names the settings of
+    :func:`make_strategy` (``"t0"``, ``"ramp"``) the strategy reads, and :meth:`from_settings`
+    builds it from them.
     """
 
     name = "strategy"
+    uses: tuple[str, ...] = ()
+
+    @classmethod
+    def from_settings(cls, t0: int, ramp: str | Callable, num_steps: int) -> NoiseStrategy:
+        """The strategy for these settings (those it does not use are ignored)."""
+        return cls(num_steps)
 
     def __init__(self, num_steps: int = 500):
         if int(num_steps) != num_steps or num_steps < 1:
@@ -158,10 +169,15 @@ class Thresholding(NoiseStrategy):
     """Naive noise for t > t0, one shared z0 for all frames for t <= t0 (Section A.1)."""
 
     name = "thresholding"
+    uses = ("t0",)
 
     def __init__(self, t0: int = AUTHORS_T0, num_steps: int = 500):
         self.t0 = check_t0(t0, num_steps)
         super().__init__(num_steps)
+
+    @classmethod
+    def from_settings(cls, t0, ramp, num_steps):
+        return cls(t0, num_steps)
 
     def _sigma_a1(self, t):
         return _step(t, self.t0)
@@ -178,6 +194,7 @@ class Smooth(NoiseStrategy):
     """
 
     name = "smooth"
+    uses = ("ramp", "t0")
 
     def __init__(self, ramp: str | Callable = AUTHORS_RAMP, t0: int = AUTHORS_T0, num_steps: int = 500):
         self.t0 = check_t0(t0, num_steps)
@@ -185,6 +202,10 @@ class Smooth(NoiseStrategy):
         if self.t0 == 0 and self.ramp is not _step:
             raise ValueError(f"smooth sampling with the {self.ramp_name} ramp needs t0 >= 1, got 0")
         super().__init__(num_steps)
+
+    @classmethod
+    def from_settings(cls, t0, ramp, num_steps):
+        return cls(ramp, t0, num_steps)
 
     def _sigma_a1(self, t):
         return self.ramp(t, self.t0)
@@ -204,12 +225,14 @@ def check_ramp(ramp) -> tuple[str, Callable]:
     raise SettingError(f"ramp must be a name in {sorted(RAMPS)} or a callable f(t, t0), got {ramp!r}")
 
 
-STRATEGIES = ("naive", "constant", "thresholding", "smooth")
+# the registry of strategies: name -> class
+STRATEGIES: Registry = Registry("noise strategy", {cls.name: cls for cls in (Naive, Constant, Thresholding, Smooth)})
 
 
 def make_strategy(strategy: str | NoiseStrategy, t0: int = AUTHORS_T0, ramp: str | Callable = AUTHORS_RAMP,
                   num_steps: int = 500) -> NoiseStrategy:
-    """A strategy by name: ``naive``, ``constant``, ``thresholding`` (t0) or ``smooth`` (ramp, t0).
+    """A strategy by its name in :data:`STRATEGIES`, built from the settings its class uses
+    (``thresholding``: t0; ``smooth``: ramp and t0; ``naive`` and ``constant``: neither).
 
     An instance is returned as it is, once checked against ``num_steps``.
     """
@@ -217,15 +240,7 @@ def make_strategy(strategy: str | NoiseStrategy, t0: int = AUTHORS_T0, ramp: str
         if strategy.num_steps != num_steps:
             raise ValueError(f"strategy was built for {strategy.num_steps} steps, the variance schedule has {num_steps}")
         return strategy
-    if strategy == "naive":
-        return Naive(num_steps)
-    if strategy == "constant":
-        return Constant(num_steps)
-    if strategy == "thresholding":
-        return Thresholding(t0, num_steps)
-    if strategy == "smooth":
-        return Smooth(ramp, t0, num_steps)
-    raise ValueError(f"unknown noise strategy {strategy!r}; expected one of {STRATEGIES}")
+    return STRATEGIES.lookup(strategy).from_settings(t0=t0, ramp=ramp, num_steps=num_steps)
 
 
 # ----------------------------------------------------------------------------------------------

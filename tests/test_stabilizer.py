@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from diffgesture_lite.checks import Registry, SettingError
 from diffgesture_lite.stabilizer import (
     RAMPS,
     Constant,
@@ -17,6 +18,7 @@ from diffgesture_lite.stabilizer import (
     make_strategy,
     property1_check,
 )
+from diffgesture_lite.stabilizer import STRATEGIES as REGISTRY
 
 T, T0 = 500, 25
 
@@ -227,6 +229,28 @@ def test_make_strategy():
         make_strategy("pink", num_steps=T)
     with pytest.raises(ValueError, match="steps"):
         make_strategy(Naive(100), num_steps=T)
+
+
+def test_the_strategy_registry_builds_each_name_from_the_settings_it_uses():
+    assert isinstance(REGISTRY, Registry) and list(REGISTRY) == ["naive", "constant", "thresholding", "smooth"]
+    assert str(REGISTRY) == "('naive', 'constant', 'thresholding', 'smooth')"    # what messages show
+    base = dict(t0=10, ramp="linear", num_steps=T)
+    for name, cls in REGISTRY.items():
+        s = make_strategy(name, **base)
+        assert type(s) is cls and cls.name == name and issubclass(cls, NoiseStrategy)
+        for setting, other in (("t0", 20), ("ramp", "cosine")):   # uses: exactly the settings that matter
+            moved = make_strategy(name, **(base | {setting: other}))
+            assert (setting in cls.uses) == (not np.array_equal(moved.correlation(), s.correlation())), (name, setting)
+    for bad in ("pink", 3, None):
+        with pytest.raises(SettingError, match=r"unknown noise strategy .*expected one of \('naive', 'constant'"):
+            make_strategy(bad, num_steps=T)
+
+
+def test_the_ramp_registry_is_a_registry_of_callables():
+    assert isinstance(RAMPS, Registry) and all(callable(f) for f in RAMPS.values())
+    assert RAMPS.lookup("quadratic")(0, T0) == 1.0
+    with pytest.raises(SettingError, match="unknown smooth-sampling ramp 'exp'; expected one of"):
+        RAMPS.lookup("exp")
 
 
 def test_sample_and_sigma_argument_checks():
