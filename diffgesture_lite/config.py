@@ -21,25 +21,26 @@ from pathlib import Path
 
 from .checks import SettingError, check_guidance
 from .clip import N_POSES, N_PRE_POSES
+from .denoiser import BACKBONES
 from .skeleton import SKELETONS
 
 __all__ = ["ModelConfig", "preset", "PRESETS", "BACKBONES", "PREDICTIONS", "TIME_EMBEDDINGS", "COURSE_RECIPE",
            "SIZE_RANGES", "MAX_PARAMETERS"]
 
-BACKBONES = ("transformer", "gru", "conv")
+# BACKBONES (the registry of denoisers, backbone name -> class) lives in denoiser.py
 PREDICTIONS = ("eps", "x0", "v")
 TIME_EMBEDDINGS = ("beta", "sinusoidal")
 
 # every integer field's inclusive range: wide around the presets (the paper's largest model has
 # hidden 512, depth 8, 126-D poses, 500 steps), narrow enough that no single field can ask for a
-# network or a schedule no machine holds
+# network or a variance schedule no machine holds
 SIZE_RANGES: dict[str, tuple[int, int]] = {
     "pose_dim": (1, 1024), "n_poses": (1, 1024), "n_pre_poses": (0, 1023), "audio_dim": (1, 4096),
     "text_dim": (1, 4096), "vocab_size": (1, 1_000_000), "speaker_dim": (1, 4096), "n_speakers": (1, 100_000),
     "hidden": (1, 8192), "depth": (1, 128), "heads": (1, 8192), "gru_layers": (1, 64),
     "diffusion_steps": (1, 10_000), "time_dim": (1, 4096),
 }
-# the largest network a config may describe: 4x the paper's TED Expressive model (25.6 M), so
+# the largest network a config may describe: four times the paper's TED Expressive model, so
 # 400 MB of float32 weights (and three times that more for Adam while training)
 MAX_PARAMETERS = 100_000_000
 # Table 1's audio encoder (encoder.WavEncoder): its fixed output width and parameter count
@@ -132,9 +133,7 @@ class ModelConfig:
             raise ValueError(f"n_pre_poses must be in [0, n_poses), got {self.n_pre_poses}")
         if self.heads > self.hidden:
             raise ValueError(f"heads must be at most hidden ({self.hidden}), got {self.heads}")
-        if self.backbone == "transformer" and (self.depth % 2 or self.hidden % self.heads):
-            raise ValueError("transformer: depth must be even (two groups) and hidden divisible by heads, "
-                             f"got depth={self.depth}, hidden={self.hidden}, heads={self.heads}")
+        BACKBONES[self.backbone].check_config(self)     # the backbone's own sizes (the transformer's groups)
         if not 0 < self.mlp_ratio <= 64 or int(self.hidden * self.mlp_ratio) < 1:
             raise ValueError(f"mlp_ratio must be in (0, 64] with at least one MLP channel, got {self.mlp_ratio}")
         if not 0 < self.beta_1 < self.beta_T < 1:
@@ -154,14 +153,12 @@ class ModelConfig:
     def n_parameters(self) -> int:
         """The parameter count of the :class:`~diffgesture_lite.model.DiffGesture` this config
         builds, by arithmetic on the sizes alone (``DiffGesture.n_parameters()`` counts the real
-        tensors; a test keeps the two equal for every backbone and context)."""
-        H, C, D = self.hidden, self.pose_dim, self.dim_input
+        tensors; a test keeps the two equal for every backbone and context). The backbone counts its
+        own network and head (``BACKBONES[backbone].count_parameters``)."""
+        H = self.hidden
 
-        def linear(i, o):       # nn.Linear(i, o) and nn.Conv1d(i, o, 1)
+        def linear(i, o):       # nn.Linear(i, o)
             return i * o + o
-
-        def conv_bn(i, o):      # Conv1d(i, o, 3) + BatchNorm1d(o)
-            return i * o * 3 + o + 2 * o
 
         n = self.context_dim                                          # the learned null context
         if self.use_audio:
@@ -175,17 +172,7 @@ class ModelConfig:
             n += self.n_speakers * S + 2 * linear(S, S)
         if self.time_embedding == "sinusoidal":                      # 64 features -> hidden -> time_dim
             n += linear(64, H) + linear(H, self.time_dim)
-        head = linear(H, H // 2) + linear(H // 2, C)
-        if self.backbone == "transformer":                           # timm Block: qkv, proj, 2 LayerNorms, MLP
-            M = int(H * self.mlp_ratio)
-            block = 4 * H * H + 2 * H * M + 9 * H + M
-            n += linear(D, H) + self.n_poses * H + self.depth * block + 4 * H + head
-        elif self.backbone == "gru":                                 # bidirectional: two directions per layer
-            n += 2 * (3 * H * (D + H) + 6 * H) + (self.gru_layers - 1) * 2 * (3 * H * (2 * H + H) + 6 * H) + head
-        else:                                                         # the 1-D U-Net of ConvDenoiser
-            n += (conv_bn(D, H) + conv_bn(H, 2 * H) + conv_bn(2 * H, 2 * H) + conv_bn(4 * H, H)
-                  + conv_bn(2 * H, H) + linear(H, C))
-        return n
+        return n + BACKBONES[self.backbone].count_parameters(self)
 
     @property
     def context_dim(self) -> int:
@@ -239,12 +226,12 @@ class ModelConfig:
 
 
 # The course's recipe for the tiny model: the departures from the paper's training recipe that
-# make a 0.3 M-parameter model trained for minutes on a CPU smooth and audio-driven. Each one is
+# make the tiny model, trained for minutes on a CPU, smooth and audio-driven. Each one is
 # a ModelConfig field (so a checkpoint records it) and is measured alone and together in
 # notebook 09 and benchmarks/results/recipe.json.
 COURSE_RECIPE: dict = dict(
     prediction="x0",             # predict the clean clip: no 1/sqrt(alphabar) amplification of errors
-    time_embedding="sinusoidal",  # beta_t spans only 1e-4..1e-3 for t <= 25, t itself does not
+    time_embedding="sinusoidal",  # beta_t barely moves over the small t, t itself does
     standardize=True,            # unit variance per dimension: the small bones' motion is not lost in noise
     velocity_loss=1.0,           # temporal differences of x0_hat against the ground truth's:
     acceleration_loss=1.0,       # first and second, so that high-frequency errors (jerk) cost most
@@ -271,7 +258,7 @@ def preset(name: str, **overrides) -> ModelConfig:
     ``tiny`` departs from the paper's network in exactly these ways, all to train on a laptop CPU
     in minutes:
 
-    * hidden size 64 instead of 256 (attention and MLP cost fall ~16x);
+    * hidden size 64 instead of 256 (attention and MLP cost fall with the square of the width);
     * 4 transformer blocks (2 + 2) instead of 8 (4 + 4);
     * 4 attention heads instead of 8 (16 channels per head against the paper's 32);
 

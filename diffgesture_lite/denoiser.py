@@ -10,24 +10,35 @@ and 1D-Conv alternatives. All three take the same inputs and give the same outpu
 
 and build the per-frame input ``[x_t, time embedding, context]`` of width ``dim_input`` the same
 way (:func:`denoiser_input`). The paper's time embedding is ``[beta_t, sin beta_t, cos beta_t]``;
-for t <= 25, where fine temporal detail is decided, beta_t only spans 1e-4 .. 1e-3, so the
-network can hardly tell those steps apart. The course's ``"sinusoidal"`` embedding (DDPM's own,
-Ho et al. 2020) maps t to sines and cosines of geometric frequencies and through a small MLP.
+at the small t where fine temporal detail is decided, beta_t stays near beta_1 (the linear betas
+grow by (beta_T - beta_1) / (T - 1) a step), so the network can hardly tell those steps apart.
+The course's ``"sinusoidal"`` embedding (DDPM's own, Ho et al. 2020) maps t to sines and cosines
+of geometric frequencies and through a small MLP.
+
+:data:`BACKBONES` is the registry of the denoisers (:class:`~diffgesture_lite.checks.Registry`):
+``ModelConfig.backbone`` names one, and its class builds the network (:func:`build_denoiser`),
+checks the sizes it needs (``check_config``) and counts its parameters by arithmetic alone
+(``count_parameters``, for :attr:`ModelConfig.n_parameters`); the command line's ``--backbone``
+choices are its names.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
 from timm.models.vision_transformer import Block
 from torch import nn
 
-from .config import ModelConfig
+from .checks import Registry
+
+if TYPE_CHECKING:   # config imports this module (for BACKBONES); the config is only annotated here
+    from .config import ModelConfig
 
 __all__ = ["time_embedding", "sinusoidal_features", "TimeEmbedding", "denoiser_input", "GestureTransformer", "GRUDenoiser", "ConvDenoiser",
-           "build_denoiser"]
+           "BACKBONES", "build_denoiser"]
 
 
 def time_embedding(beta: torch.Tensor) -> torch.Tensor:
@@ -80,11 +91,33 @@ def _head(hidden: int, pose_dim: int, slope: float) -> nn.Sequential:
     return nn.Sequential(nn.Linear(hidden, hidden // 2), nn.LeakyReLU(slope), nn.Linear(hidden // 2, pose_dim))
 
 
+def _n_linear(i: int, o: int) -> int:
+    """Parameters of nn.Linear(i, o) (and of nn.Conv1d(i, o, 1))."""
+    return i * o + o
+
+
+def _n_head(cfg: ModelConfig) -> int:
+    return _n_linear(cfg.hidden, cfg.hidden // 2) + _n_linear(cfg.hidden // 2, cfg.pose_dim)
+
+
 class _Denoiser(nn.Module):
+    """What every backbone shares: the config, the time embedding, the checked per-frame input;
+    each backbone adds its network, its own size checks and its parameter count."""
+
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
         self.time_embed = TimeEmbedding(cfg)
+
+    @classmethod
+    def check_config(cls, cfg: ModelConfig) -> None:
+        """A ValueError if ``cfg``'s sizes cannot make this backbone (called by ModelConfig)."""
+
+    @classmethod
+    def count_parameters(cls, cfg: ModelConfig) -> int:
+        """The parameters of this backbone and its head for ``cfg``, by arithmetic on the sizes
+        (the time embedding and the context encoders are counted by ModelConfig.n_parameters)."""
+        raise NotImplementedError
 
     def _input(self, x_t, time, context) -> torch.Tensor:
         """Check the shapes, then build the per-frame input (B, N, dim_input)."""
@@ -125,6 +158,18 @@ class GestureTransformer(_Denoiser):
         self.norm2 = nn.LayerNorm(H)
         self.head = _head(H, cfg.pose_dim, cfg.head_negative_slope)
 
+    @classmethod
+    def check_config(cls, cfg):
+        if cfg.depth % 2 or cfg.hidden % cfg.heads:
+            raise ValueError("transformer: depth must be even (two groups) and hidden divisible by heads, "
+                             f"got depth={cfg.depth}, hidden={cfg.hidden}, heads={cfg.heads}")
+
+    @classmethod
+    def count_parameters(cls, cfg):
+        H, M = cfg.hidden, int(cfg.hidden * cfg.mlp_ratio)
+        block = 4 * H * H + 2 * H * M + 9 * H + M          # timm Block: qkv, proj, 2 LayerNorms, MLP
+        return _n_linear(cfg.dim_input, H) + cfg.n_poses * H + cfg.depth * block + 4 * H + _n_head(cfg)
+
     def forward(self, x_t: torch.Tensor, time: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """x_t (B, N, C), time (B,) (beta_t or t), context (B, N, D) -> eps or x0 (B, N, C)."""
         h = self.embed(self._input(x_t, time, context))     # (B, N, hidden)
@@ -150,6 +195,12 @@ class GRUDenoiser(_Denoiser):
                           bidirectional=True)
         self.head = _head(cfg.hidden, cfg.pose_dim, cfg.head_negative_slope)
 
+    @classmethod
+    def count_parameters(cls, cfg):
+        H, D = cfg.hidden, cfg.dim_input        # bidirectional: two directions per layer
+        first, later = 2 * (3 * H * (D + H) + 6 * H), 2 * (3 * H * (2 * H + H) + 6 * H)
+        return first + (cfg.gru_layers - 1) * later + _n_head(cfg)
+
     def forward(self, x_t, time, context):
         out, _ = self.gru(self._input(x_t, time, context))     # (B, N, 2 * hidden)
         H = self.cfg.hidden
@@ -174,6 +225,16 @@ class ConvDenoiser(_Denoiser):
         self.up2 = _conv_block(2 * H, H)
         self.out = nn.Conv1d(H, cfg.pose_dim, 1)
 
+    @classmethod
+    def count_parameters(cls, cfg):
+        H, D = cfg.hidden, cfg.dim_input
+
+        def conv_bn(i, o):      # Conv1d(i, o, 3) + BatchNorm1d(o)
+            return i * o * 3 + o + 2 * o
+
+        return (conv_bn(D, H) + conv_bn(H, 2 * H) + conv_bn(2 * H, 2 * H) + conv_bn(4 * H, H) + conv_bn(2 * H, H)
+                + _n_linear(H, cfg.pose_dim))
+
     def forward(self, x_t, time, context):
         h0 = self.inp(self._input(x_t, time, context).transpose(1, 2))     # (B, H, N)
         h1 = self.down1(h0)                                                # (B, 2H, N/2)
@@ -185,6 +246,11 @@ class ConvDenoiser(_Denoiser):
         return self.out(u).transpose(1, 2)                                 # (B, N, C)
 
 
+# the registry of denoisers: ModelConfig.backbone -> its class
+BACKBONES: Registry = Registry("backbone", {"transformer": GestureTransformer, "gru": GRUDenoiser,
+                                            "conv": ConvDenoiser})
+
+
 def build_denoiser(cfg: ModelConfig) -> _Denoiser:
-    """The backbone named by ``cfg.backbone``: ``"transformer"``, ``"gru"`` or ``"conv"``."""
-    return {"transformer": GestureTransformer, "gru": GRUDenoiser, "conv": ConvDenoiser}[cfg.backbone](cfg)
+    """The denoiser of the backbone ``cfg.backbone`` names in :data:`BACKBONES`."""
+    return BACKBONES.lookup(cfg.backbone)(cfg)

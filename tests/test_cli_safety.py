@@ -34,7 +34,7 @@ from diffgesture_lite import DiffGesture, preset
 from diffgesture_lite.__main__ import main
 from diffgesture_lite.checkpoint import CheckpointError, check_output_file, load_model, staged
 from diffgesture_lite.clip import SR
-from diffgesture_lite.config import MAX_PARAMETERS, PRESETS, ModelConfig, context_flags
+from diffgesture_lite.config import BACKBONES, MAX_PARAMETERS, PRESETS, ModelConfig, context_flags
 from diffgesture_lite.longseq import load_audio
 from diffgesture_lite.resources import DEFAULT_MODEL_PATH, results_path
 from diffgesture_lite.sampling import RANGES, SamplingConfig
@@ -473,7 +473,7 @@ def test_hostile_model_json_is_a_checkpoint_error_in_well_under_a_second(tmp_pat
 
 def test_the_parameter_count_is_the_networks_by_arithmetic():
     for name in PRESETS:
-        for backbone in ("transformer", "gru", "conv"):
+        for backbone in BACKBONES:                                  # every registered denoiser
             for code in ("100", "111", "010"):
                 small = {} if name.startswith("tiny") else dict(hidden=64, heads=4, depth=2, gru_layers=2)
                 cfg = preset(name, backbone=backbone, **context_flags(code), **small)

@@ -8,7 +8,13 @@ import torch
 
 from diffgesture_lite import DiffGesture, ModelConfig, preset
 from diffgesture_lite.config import context_flags
-from diffgesture_lite.denoiser import build_denoiser, denoiser_input, time_embedding
+from diffgesture_lite.denoiser import (
+    BACKBONES,
+    GRUDenoiser,
+    build_denoiser,
+    denoiser_input,
+    time_embedding,
+)
 from diffgesture_lite.diffusion import ddim_sample
 
 # ----------------------------------------------------------------------------------------------
@@ -121,7 +127,7 @@ def test_time_embedding_and_denoiser_input():
     torch.testing.assert_close(inp[..., 30:], ctx)
 
 
-@pytest.mark.parametrize("backbone", ["transformer", "gru", "conv"])
+@pytest.mark.parametrize("backbone", list(BACKBONES))
 def test_backbones_same_interface(backbone):
     cfg = preset("tiny_paper", backbone=backbone, hidden=32, depth=2, gru_layers=1)
     torch.manual_seed(0)
@@ -138,7 +144,29 @@ def test_backbones_same_interface(backbone):
         net(x, torch.tensor([1e-3]), ctx)
 
 
-@pytest.mark.parametrize("backbone", ["transformer", "gru", "conv"])
+def test_a_registered_backbone_is_built_checked_and_counted_through_the_registry(monkeypatch):
+    """A denoiser added to BACKBONES is a valid ModelConfig.backbone, built by build_denoiser (so
+    by DiffGesture), checked by its check_config and counted by its count_parameters: no list of
+    names elsewhere has to agree with it."""
+
+    class OneLayerGRU(GRUDenoiser):
+        @classmethod
+        def check_config(cls, cfg):
+            if cfg.gru_layers != 1:
+                raise ValueError("one_layer_gru: gru_layers must be 1")
+
+    assert list(BACKBONES) == ["transformer", "gru", "conv"]
+    monkeypatch.setitem(BACKBONES, "one_layer_gru", OneLayerGRU)
+    cfg = preset("tiny_paper", backbone="one_layer_gru", gru_layers=1)
+    model = DiffGesture(cfg)
+    assert type(model.denoiser) is OneLayerGRU and cfg.n_parameters == model.n_parameters()
+    with pytest.raises(ValueError, match="gru_layers must be 1"):
+        preset("tiny_paper", backbone="one_layer_gru", gru_layers=2)
+    with pytest.raises(ValueError, match=r"backbone must be one of \('transformer', 'gru', 'conv', 'one_layer_gru'\)"):
+        preset("tiny_paper", backbone="lstm")
+
+
+@pytest.mark.parametrize("backbone", list(BACKBONES))
 def test_backbones_mix_frames_as_built(backbone):
     """Which input frames each output frame reads (float64, eval mode, d out / d x_t by autograd):
     the transformer (attention) and the bidirectional GRU reach across the whole clip, frame 0 <->
