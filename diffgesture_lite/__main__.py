@@ -1,7 +1,8 @@
 """Command line: ``python -m diffgesture_lite <command>`` (console script ``diffgesture-lite``).
 
-Commands: ``demo``, ``generate``, ``train``, ``train-ae``, ``evaluate``, ``site`` (the course
-site) and ``explore`` (the sampling explorer app). A user's mistake (a
+Commands: ``demo``, ``generate``, ``train``, ``train-ae``, ``evaluate`` and ``explore`` (the
+sampling explorer app); the course site is built from a checkout by ``python docs/build.py``, not
+by the package. A user's mistake (a
 missing or unreadable file, a bad value, an output path that cannot be written) ends with exit
 status 2 and one line on stderr saying what was wrong; anything else is a bug and shows its
 traceback. The choices of every option come from the package's registries (strategies, ramps,
@@ -445,21 +446,8 @@ def _add_sampling(p):
 
 
 # ----------------------------------------------------------------------------------------------
-# site / explore
+# explore
 # ----------------------------------------------------------------------------------------------
-
-
-def cmd_site(args) -> dict:
-    from .site import SiteError, build_site
-
-    _out_file(Path(args.out) / "index.html", overwrite=True)   # a folder that can be written, before the build
-    try:
-        info = build_site(args.out, notebooks=args.notebooks, root=args.root, jobs=args.jobs)
-    except SiteError as e:
-        raise UsageError(str(e)) from None
-    print(f"built {len(info['pages'])} pages ({len(info['notebooks'])} notebooks executed) in "
-          f"{info['seconds']:.0f} s; open {info['index']} or serve it: python -m http.server -d {args.out}")
-    return info
 
 
 def cmd_explore(args) -> dict:
@@ -572,14 +560,6 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--overwrite", action="store_true", help="replace STEM.safetensors and STEM.json")
     a.add_argument("--quiet", action="store_true")
     a.set_defaults(func=cmd_train_ae)
-
-    w = sub.add_parser("site", help="execute the notebooks and build the course site into site/")
-    w.add_argument("--out", default="site", help="output folder (default: site)")
-    w.add_argument("--notebooks", nargs="+", default=None, metavar="NN",
-                   help="build only these notebooks, by number or name (default: all)")
-    w.add_argument("--jobs", type=_positive(int, 64), default=None, help="notebooks run at once (default: 2)")
-    w.add_argument("--root", default=None, help="repository checkout (default: this package's)")
-    w.set_defaults(func=cmd_site)
 
     x = sub.add_parser("explore", help="serve the sampling explorer as a page on this machine (Voila)")
     x.add_argument("--ip", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")

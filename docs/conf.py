@@ -1,7 +1,7 @@
-"""Sphinx configuration of the course site (``python -m diffgesture_lite site``).
+"""Sphinx configuration of the course site (``python docs/build.py``).
 
 Sphinx with myst-nb executes every notebook (a failing cell fails the build) and renders its
-figures and animations; furo gives the navigation. ``diffgesture_lite.site`` lays out the sources
+figures and animations; furo gives the navigation. ``docs/build.py`` lays out the sources
 (these pages, the notebooks, the README sections they include) in a staging folder and runs
 ``sphinx-build -c docs`` on it, so this file is the whole configuration. Opened from disk or
 served by ``python -m http.server``: no page needs the network (MathJax is bundled by

@@ -3,7 +3,7 @@
 Not part of the default run (pyproject's addopts deselect the ``browser`` mark): build the site
 first, then run these:
 
-    python -m diffgesture_lite site && pytest -m browser
+    python docs/build.py && pytest -m browser
 
 Without Chromium (Debian: ``apt-get install chromium chromium-driver``) or Selenium they skip and
 say how to install them. Screenshots go to ``outputs/browser/``, the explorer's answer times to
@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from diffgesture_lite.browser import ExplorerPage, ExplorerServer, Served, browser_missing, chrome
+from tests.support.browser import ExplorerPage, ExplorerServer, Served, browser_missing, chrome
 
 ROOT = Path(__file__).resolve().parents[1]
 SITE = Path(os.environ.get("DGL_SITE", ROOT / "site"))
@@ -46,7 +46,7 @@ _TIMINGS: dict = {}
 @pytest.fixture(scope="module")
 def site():
     if not (SITE / "index.html").is_file():
-        pytest.fail(f"no built site at {SITE}: build it first with `python -m diffgesture_lite site`")
+        pytest.fail(f"no built site at {SITE}: build it first with `python docs/build.py`")
     return SITE
 
 
@@ -92,7 +92,7 @@ def _load(driver, url: str) -> None:
 
 def test_site_has_a_page_per_notebook(site):
     pages = {p.stem for p in site.glob("[0-9][0-9]_*.html")}
-    assert pages == {nb.stem for nb in NOTEBOOKS}, "build every notebook: python -m diffgesture_lite site"
+    assert pages == {nb.stem for nb in NOTEBOOKS}, "build every notebook: python docs/build.py"
     for extra in ("index", "paper", "paper_to_code", "results", "benchmarks", "explorer_app", "search"):
         assert (site / f"{extra}.html").is_file(), extra
 

@@ -289,7 +289,6 @@ def test_other_commands_check_their_outputs_first(tmp_path, capsys, monkeypatch,
         (["evaluate", "--out", str(tmp_path / "r.json"), "--overwrite"], ("is a folder",)),
         (["evaluate", "--out", str(tmp_path / "e.json"), "--readme", str(tmp_path / "notes.md")], ("markers",)),
         (["train-ae", "--out", str(tmp_path / "a_file" / "ae")], ("is a file",)),
-        (["site", "--out", str(tmp_path / "a_file" / "site")], ("is a file",)),
     ]:
         refused(capsys, argv, *parts, folder=tmp_path)
 

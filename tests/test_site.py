@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from scipy.io import wavfile
 
-from diffgesture_lite import site as S
 from diffgesture_lite.__main__ import build_parser
 from diffgesture_lite.clip import SR
 from diffgesture_lite.data import make_talk
 from diffgesture_lite.explorer import train_mean_change
 from diffgesture_lite.explorer_app import APP_NOTEBOOK, MAX_UPLOAD_BYTES, AppExplorer, voila_config
+from docs import build as S
 
 
 @pytest.fixture(scope="module")
@@ -92,14 +92,41 @@ def test_build_refuses_to_replace_a_folder_it_did_not_build(tmp_path):
     assert not (tmp_path / "site").exists()
 
 
-def test_cli_site_and_explore_options():
+def test_site_builder_options_and_the_cli_has_no_site_command(capsys):
+    a = S.build_parser().parse_args(["--notebooks", "00", "07", "--jobs", "1"])
+    assert a.notebooks == ["00", "07"] and a.jobs == 1 and a.out == "site" and a.root is None
+    for bad in (["--jobs", "0"], ["--jobs", "two"]):
+        with pytest.raises(SystemExit):
+            S.build_parser().parse_args(bad)
     p = build_parser()
-    a = p.parse_args(["site", "--notebooks", "00", "07", "--jobs", "1"])
-    assert a.notebooks == ["00", "07"] and a.jobs == 1 and a.out == "site"
+    with pytest.raises(SystemExit):
+        p.parse_args(["site"])                          # the package does not build the site: docs/build.py does
+    assert "invalid choice: 'site'" in capsys.readouterr().err
     e = p.parse_args(["explore"])
     assert e.ip == "127.0.0.1" and e.port == 8866 and not e.open       # this machine only, by default
     with pytest.raises(SystemExit):
         p.parse_args(["explore", "--port", "0"])
+
+
+def test_site_builder_refuses_an_output_under_a_file_before_any_work(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(S, "stage", lambda *a, **k: pytest.fail("the sources were staged"))
+    (tmp_path / "a_file").write_text("x")
+    assert S.main(["--out", str(tmp_path / "a_file" / "site")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("docs/build.py: error: --out:") and "is a file" in err and "\n" not in err
+    assert S.main(["--out", str(tmp_path / "a_file")]) == 2                     # the file itself
+    assert "is not a site built by this command" in capsys.readouterr().err
+    assert (tmp_path / "a_file").read_text() == "x" and sorted(tmp_path.iterdir()) == [tmp_path / "a_file"]
+
+
+def test_site_builder_runs_as_a_script_from_the_checkout():
+    import subprocess
+    import sys
+
+    root = S.find_sources().root
+    r = subprocess.run([sys.executable, "docs/build.py", "--help"], cwd=root, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0 and "usage: python docs/build.py" in r.stdout and "--notebooks" in r.stdout, r.stderr
 
 
 def test_voila_config_binds_loopback_and_lets_an_oversized_upload_reach_the_kernel():

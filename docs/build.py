@@ -1,4 +1,10 @@
-"""The course site: the notebooks executed and built into static HTML (``python -m diffgesture_lite site``).
+"""The course site: the notebooks executed and built into static HTML (``python docs/build.py``).
+
+Run from a checkout of the repository: ``python docs/build.py [--out site] [--notebooks 00 07]
+[--jobs N] [--root CHECKOUT]``. It is tooling of the repository, not part of the installed package
+(the notebooks and these pages are not shipped either); tests import it as ``docs.build``. Sphinx
+never reads this file: the build stages only ``docs/*.md`` (and the notebooks) into its source
+folder, and takes nothing but ``conf.py`` from ``docs/``.
 
 The builder is Sphinx with myst-nb (execution, figures, animations) and the furo theme
 (navigation); its whole configuration is ``docs/conf.py`` and the pages beside it (landing page,
@@ -21,6 +27,7 @@ opened from disk (``site/index.html``) and served by ``python -m http.server -d 
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import re
@@ -32,8 +39,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from diffgesture_lite.checkpoint import check_output_file
+
 __all__ = ["SiteError", "SiteSources", "find_sources", "select_notebooks", "course_table", "overview",
-           "stage", "failure_summary", "build_site"]
+           "stage", "failure_summary", "build_site", "build_parser", "main"]
 
 NOTEBOOK_GLOB = "[0-9][0-9]_*.ipynb"
 _TABLE = re.compile(r"<!-- notebooks:start -->\n(.*?)<!-- notebooks:end -->", re.S)
@@ -70,8 +79,7 @@ class SiteSources:
 def find_sources(root: str | Path | None = None) -> SiteSources:
     """The repository checkout holding ``docs/conf.py``, ``notebooks/`` and ``README.md``.
 
-    Default: the checkout this package is imported from (an editable install), else the current
-    directory. The notebooks are not part of the installed package, so the site needs a checkout.
+    Default: the checkout this file is in, else the current directory.
     """
     candidates = [Path(root)] if root is not None else [Path(__file__).resolve().parents[1], Path.cwd()]
     for c in candidates:
@@ -184,10 +192,15 @@ def failure_summary(lines: list[str]) -> str:
 
 
 def _check_out(out: Path) -> None:
-    """``out`` may be replaced only if it is absent, empty or a site built before."""
+    """``out`` may be replaced only if it is absent, empty or a site built before, in a folder that
+    can be written (checked before any work)."""
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / _BUILT_MARK).is_file())):
         raise SiteError(f"{out} exists and is not a site built by this command; "
                         f"remove it or pass another --out")
+    try:
+        check_output_file(out / "index.html", overwrite=True)
+    except ValueError as e:                # the package's PathError: a file in the way, a read-only folder
+        raise SiteError(f"--out: {e}") from None
 
 
 def build_site(out: str | Path = "site", notebooks=None, root: str | Path | None = None,
@@ -243,3 +256,45 @@ def build_site(out: str | Path = "site", notebooks=None, root: str | Path | None
     pages = sorted(p.relative_to(out).as_posix() for p in out.glob("*.html"))
     return {"out": str(out), "index": str(out / "index.html"), "notebooks": [nb.name for nb in chosen],
             "pages": pages, "seconds": round(seconds, 1), "jobs": jobs, "command": cmd}
+
+
+def _positive_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {s!r}") from None
+    if not 1 <= v <= 64:
+        raise argparse.ArgumentTypeError(f"expected a number in [1, 64], got {s}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python docs/build.py",
+        description="Execute the course's notebooks and build the course site (static HTML). Needs a "
+                    "checkout of the repository and pip install -e \".[site]\".",
+        epilog="Open OUT/index.html, or serve it: python -m http.server -d OUT")
+    p.add_argument("--out", default="site", help="output folder (default: site)")
+    p.add_argument("--notebooks", nargs="+", default=None, metavar="NN",
+                   help="build only these notebooks, by number or name (default: all)")
+    p.add_argument("--jobs", type=_positive_int, default=None, help="notebooks run at once (default: 2)")
+    p.add_argument("--root", default=None, help="repository checkout (default: the one holding this file)")
+    return p
+
+
+def main(argv=None) -> int:
+    """The command line: a build that cannot start or fails is one line (or the failing cell) on
+    stderr and exit status 2."""
+    args = build_parser().parse_args(argv)
+    try:
+        info = build_site(args.out, notebooks=args.notebooks, root=args.root, jobs=args.jobs)
+    except SiteError as e:
+        print(f"docs/build.py: error: {e}", file=sys.stderr)
+        return 2
+    print(f"built {len(info['pages'])} pages ({len(info['notebooks'])} notebooks executed) in "
+          f"{info['seconds']:.0f} s; open {info['index']} or serve it: python -m http.server -d {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,5 +1,6 @@
 """The course's web pages in a real headless Chromium: the browser tests (``tests/test_browser.py``)
-and the explorer benchmark (``benchmarks/explorer_latency.py``) drive them through this module.
+and the explorer benchmark (``benchmarks/explorer_latency.py``) drive them through this module
+(repository tooling, imported as ``tests.support.browser``; not part of the installed package).
 
 * :func:`browser_missing` says why no browser can run (no Selenium, no Chromium or no
   chromedriver), with the command that installs it; :func:`chrome` starts one through Selenium,
