@@ -517,7 +517,10 @@ class SyntheticCoSpeech(torch.utils.data.Dataset):
                 "speaker": self.speaker[index]}
 
     def dirs(self, poses: torch.Tensor) -> torch.Tensor:
-        """Model-space poses back to unit direction vectors: add the mean, renormalise."""
+        """The split's mean-subtracted poses (its windows, or poses centred on its ``mean_dir``) back
+        to unit direction vectors: add the mean, renormalise. A model's samples go back through
+        :meth:`DiffGesture.to_directions`, the same map when the split is centred on the model's
+        :meth:`~DiffGesture.pose_mean` (the default splits and the shipped checkpoints are)."""
         return normalize_dirs(poses + self.mean_dir.to(poses), self.skeleton)
 
     def other_talk_shift(self) -> int:

@@ -22,6 +22,13 @@ DPM-Solver++(2M) a second-order one of the same ODE written for the data predict
 lambda_t = log(sqrt(alphabar_t) / sqrt(1 - alphabar_t)) (half the log signal-to-noise ratio).
 All three take the network as ``eps_fn(x_t, t)``; the x0 estimate is computed from it, so a model
 that predicts x0 (converted to eps by :meth:`DiffGesture.predict`) is converted back exactly.
+
+All three also take ``on_step(x_t, t) -> x_t`` (:data:`OnStep`), a hook applied to the state
+before every network call: the sampler calls ``eps_fn`` on what the hook returns and takes its step
+from that same state, so a hook can constrain the chain (long talks tie overlapping windows with
+it, :mod:`~diffgesture_lite.longseq`) without ``eps_fn`` touching the sampler's ``x``. The hook may
+return ``x_t`` itself or a new tensor of the same shape; the trajectory records each step's result
+before the next call of the hook.
 """
 
 from __future__ import annotations
@@ -35,9 +42,10 @@ from .checks import check_ddim_steps, check_dpmpp_steps, check_eta
 from .stabilizer import NoiseStrategy, make_strategy
 
 __all__ = ["extract", "VarianceSchedule", "q_sample", "p_sample", "ddpm_sample", "ddim_sample", "ddim_timesteps",
-           "dpmpp_sample"]
+           "dpmpp_sample", "EpsFn", "OnStep"]
 
 EpsFn = Callable[[torch.Tensor, int], torch.Tensor]  # (x_t (B, N, C), t) -> eps (B, N, C)
+OnStep = Callable[[torch.Tensor, int], torch.Tensor]  # (x_t (B, N, C), t) -> the x_t to step from (B, N, C)
 
 
 def extract(a: torch.Tensor, t: torch.Tensor, shape) -> torch.Tensor:
@@ -97,19 +105,32 @@ def _start(shape, generator, device, x_T):
     return torch.randn(*shape, generator=generator, device=device)  # x_T ~ N(0, I)
 
 
+def _hooked(on_step: OnStep | None, x: torch.Tensor, t: int) -> torch.Tensor:
+    """``on_step(x, t)`` (checked to keep x's shape), or x itself without a hook."""
+    if on_step is None:
+        return x
+    out = on_step(x, t)
+    if not isinstance(out, torch.Tensor) or out.shape != x.shape:
+        raise ValueError(f"on_step must return the state x_t with shape {tuple(x.shape)}, got "
+                         f"{tuple(out.shape) if isinstance(out, torch.Tensor) else type(out).__name__}")
+    return out
+
+
 @torch.no_grad()
 def ddpm_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, strategy: str | NoiseStrategy = "naive",
                 generator: torch.Generator | None = None, device=None, x_T: torch.Tensor | None = None,
-                return_trajectory: bool = False):
+                return_trajectory: bool = False, on_step: OnStep | None = None):
     """Run the whole reverse chain t = T..1 with the given noise ``strategy``. shape = (B, N, C).
 
-    Returns x_0 (B, N, C), or (x_0, trajectory) with the trajectory (T+1, B, N, C) on the CPU,
-    index t holding x_t.
+    ``on_step(x_t, t)``, if given, replaces x_t before each of the T network calls (see the
+    module docstring). Returns x_0 (B, N, C), or (x_0, trajectory) with the trajectory
+    (T+1, B, N, C) on the CPU, index t holding x_t.
     """
     strategy = make_strategy(strategy, num_steps=schedule.num_steps)
     x = _start(shape, generator, device, x_T)
     traj = [x.cpu()] if return_trajectory else None
     for t in range(schedule.num_steps, 0, -1):
+        x = _hooked(on_step, x, t)
         eps = eps_fn(x, t)
         z = strategy.sample(shape, t, generator=generator, device=x.device, dtype=x.dtype) if t > 1 else None
         x = p_sample(schedule, x, t, eps, z)
@@ -130,9 +151,10 @@ def ddim_timesteps(num_steps: int, steps: int) -> list[int]:
 @torch.no_grad()
 def ddim_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, steps: int = 50, eta: float = 0.0,
                 strategy: str | NoiseStrategy = "naive", generator: torch.Generator | None = None, device=None,
-                x_T: torch.Tensor | None = None, return_trajectory: bool = False):
+                x_T: torch.Tensor | None = None, return_trajectory: bool = False, on_step: OnStep | None = None):
     """DDIM (beyond the paper): a deterministic (eta = 0) or stochastic (eta > 0) sampler that
     skips steps. With eta > 0 the noise is drawn through the same strategy interface.
+    ``on_step(x_t, t)``, if given, replaces x_t before each network call (module docstring).
 
         x0_hat  = (x_t - sqrt(1 - ab_t) eps) / sqrt(ab_t)
         sigma   = eta sqrt((1 - ab_prev) / (1 - ab_t)) sqrt(1 - ab_t / ab_prev)
@@ -146,6 +168,7 @@ def ddim_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, steps: int = 5
     ab = schedule.alpha_bars
     for i, t in enumerate(ts):
         t_prev = ts[i + 1] if i + 1 < len(ts) else 0
+        x = _hooked(on_step, x, t)
         eps = eps_fn(x, t)
         ab_t, ab_prev = ab[t], ab[t_prev]
         x0_hat = (x - (1 - ab_t).sqrt() * eps) / ab_t.sqrt()
@@ -163,7 +186,8 @@ def ddim_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, steps: int = 5
 @torch.no_grad()
 def dpmpp_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, steps: int = 20,
                  generator: torch.Generator | None = None, device=None, x_T: torch.Tensor | None = None,
-                 return_trajectory: bool = False, timesteps: list[int] | None = None):
+                 return_trajectory: bool = False, timesteps: list[int] | None = None,
+                 on_step: OnStep | None = None):
     """DPM-Solver++(2M) (beyond the paper; Lu et al. 2022, "DPM-Solver++: Fast Solver for Guided
     Sampling of Diffusion Probabilistic Models", Algorithm 2): a deterministic, second-order
     multistep solver of the probability-flow ODE, written for the data prediction
@@ -186,7 +210,8 @@ def dpmpp_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, steps: int = 
     replaces DDIM's spacing, e.g. to follow another library's.
 
     Deterministic: no noise enters, so there is no noise strategy for the stabilizer to shape;
-    ``generator`` draws only x_T. Returns x_0 (B, N, C), or (x_0, trajectory) with the trajectory
+    ``generator`` draws only x_T. ``on_step(x_t, t)``, if given, replaces x_{t_{i-1}} before each
+    network call (module docstring). Returns x_0 (B, N, C), or (x_0, trajectory) with the trajectory
     (M+1, B, N, C) on the CPU, index 0 holding x_0 and index M holding x_T.
     """
     T = schedule.num_steps
@@ -203,6 +228,7 @@ def dpmpp_sample(eps_fn: EpsFn, schedule: VarianceSchedule, shape, steps: int = 
     x_theta_prev, h_prev = None, None                       # x_theta_{i-2} and h_{i-1}
     for i in range(1, len(ts)):
         s, t = ts[i - 1], ts[i]                              # one step t_{i-1} -> t_i
+        x = _hooked(on_step, x, s)
         eps = eps_fn(x, s)                                   # (B, N, C)
         x_theta = (x - sigma[s] * eps) / alpha[s]            # x_theta_{i-1}: the data prediction
         h = lam[t] - lam[s]                                  # h_i (inf at t_M = 0)

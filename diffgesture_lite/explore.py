@@ -25,9 +25,8 @@ import numpy as np
 import torch
 
 from .clip import AUDIO_LEN, FPS, SR
-from .data import train_mean_dir
 from .sampling import SamplingConfig
-from .skeleton import Skeleton, dirs_to_joints, get_skeleton, normalize_dirs
+from .skeleton import Skeleton, dirs_to_joints, get_skeleton
 from .stabilizer import NoiseStrategy, Smooth
 from .upload import fit_clip
 
@@ -42,15 +41,15 @@ __all__ = ["model_mean_dir", "generate_clip", "clip_metrics", "noise_correlation
 
 
 def model_mean_dir(model) -> torch.Tensor:
-    """The mean direction vector (pose_dim,) the model's poses are centred on.
-
-    A loaded checkpoint carries it (``model.mean_dir``); a fresh model uses the training split's.
+    """The mean direction vector (pose_dim,) the model's poses are centred on, on the CPU:
+    :meth:`DiffGesture.pose_mean` (a loaded checkpoint carries it; a fresh model uses the training
+    split's). The explorer centres its test split on it, so that the split's seed poses live in
+    the space :meth:`DiffGesture.to_directions` maps back.
     """
-    m = getattr(model, "mean_dir", None)
-    return torch.as_tensor(m, dtype=torch.float32) if m is not None else train_mean_dir(model.cfg.skeleton)
+    return model.pose_mean().detach().float().cpu()
 
 
-def _seed_block(model, seed_poses) -> torch.Tensor:
+def _seed_poses(model, seed_poses) -> torch.Tensor:
     n_pre, C = model.cfg.n_pre_poses, model.cfg.pose_dim
     if seed_poses is None:
         return torch.zeros(n_pre, C)                      # the mean pose, in model space
@@ -69,14 +68,15 @@ def generate_clip(model, audio, seed_poses=None, sampling: SamplingConfig | None
     ``audio`` (S,) at 16 kHz: at most 36,267 samples give one 34-frame clip (zero-padded),
     longer audio goes through :func:`~diffgesture_lite.longseq.generate_long` (T = S / 16000 * 15
     frames), its windows in the command line's mode for the sampler
-    (:func:`~diffgesture_lite.longseq.generate_windows`: denoised together with DDPM, about 2.8x
-    faster on a CPU than one window after another with seams no worse; one after another with DDIM,
-    whose seams the parallel mode makes worse). ``seed_poses`` (4, C) in model space seed the clip (default: the mean pose).
+    (:func:`~diffgesture_lite.longseq.generate_windows`: denoised together with DDPM, faster on a
+    CPU than one window after another with seams no worse; one after another with DDIM, whose seams
+    the parallel mode makes worse; ``benchmarks/longseq_parallel.py`` measures both).
+    ``seed_poses`` (4, C), or one pose (C,), in model space seed the clip (default: the mean pose).
     ``sampling`` (a :class:`SamplingConfig`) and its fields as keywords choose the sampler, as for
     :meth:`DiffGesture.sample`; the same ``seed`` gives the same clip. ``poses`` (T, C) are
-    model-space (mean-subtracted) outputs, ``dirs`` (T, C) unit direction vectors, ``seconds`` the
-    wall time of sampling. ``words`` (T,) and ``speaker`` are needed only by models with text /
-    speaker context.
+    model-space (mean-subtracted) outputs, ``dirs`` (T, C) their unit direction vectors
+    (:meth:`DiffGesture.to_directions`), ``seconds`` the wall time of sampling. ``words`` (T,) and
+    ``speaker`` are needed only by models with text / speaker context.
     """
     from .longseq import generate_long, generate_windows
 
@@ -87,22 +87,22 @@ def generate_clip(model, audio, seed_poses=None, sampling: SamplingConfig | None
                          f"dtype {a.dtype}")
     a = a.astype(np.float32)
     cfg = model.cfg
-    seed_block = _seed_block(model, seed_poses)
+    seed_poses = _seed_poses(model, seed_poses)
     device = model.null_context.device
     g = s.generator(device)
     t = time.perf_counter()
     if len(a) <= AUDIO_LEN:
-        batch = {"poses": seed_block[None].to(device),                                # (1, 4, C)
+        batch = {"poses": seed_poses[None].to(device),                                # (1, 4, C)
                  "audio": torch.from_numpy(fit_clip(a))[None].to(device),              # (1, 36267)
                  "words": None if words is None else torch.as_tensor(words)[None, : cfg.n_poses].to(device),
                  "speaker": None if speaker is None else torch.as_tensor(speaker).reshape(1).to(device)}
         poses = model.sample(batch=batch, sampling=s, generator=g)[0].cpu()                 # (N, C)
     else:
-        poses = generate_long(model, a, seed_pose=seed_block, words=words,
+        poses = generate_long(model, a, seed_poses=seed_poses, words=words,
                               speaker=None if speaker is None else int(speaker), generator=g,
                               sampling=s, windows=generate_windows(s.sampler))         # (T, C)
     seconds = time.perf_counter() - t
-    dirs = normalize_dirs(poses + model_mean_dir(model), cfg.skeleton)           # (T, C) unit
+    dirs = model.to_directions(poses)                                            # (T, C) unit
     return {"poses": poses.numpy(), "dirs": dirs.numpy(), "seconds": seconds}
 
 

@@ -10,25 +10,24 @@ the seed poses of the later one. Two ways to fill them (``windows=``, names in
 * ``"parallel"`` (beyond the paper, after EDGE's long-form sampling, Tseng et al. 2023): all
   windows are denoised as one batch, and before every reverse step x_t -> x_{t-1} the windows
   are tied to their neighbours: window w+1's first 4 frames of x_t are replaced by window w's
-  last 4 (the frames they share in the talk), and window w+1's seed poses are window w's
+  last 4 (the frames they share in the talk; the samplers' per-step hook ``on_step`` of
+  :mod:`~diffgesture_lite.diffusion` does it), and window w+1's seed poses are window w's
   current estimate of those frames, x0_hat = (x_t - sqrt(1 - alphabar_t) eps) / sqrt(alphabar_t)
   from the previous step (the mean pose before the first). Every sampler, noise strategy and
-  guidance scale of :class:`~diffgesture_lite.sampling.SamplingConfig` runs unchanged, on a
-  batch of W windows instead of W chains of one.
+  guidance scale of :class:`~diffgesture_lite.sampling.SamplingConfig` runs unchanged, through
+  :meth:`~diffgesture_lite.sampling.SamplingConfig.run` as for one clip, on a batch of W windows
+  instead of W chains of one.
 
 In both, the 4 overlapping frames of the result are cross-faded linearly from the earlier window
 into the later one. :func:`seam_jerk` measures how well the seams join (jerk in the frames around
 each seam against jerk elsewhere). ``benchmarks/longseq_parallel.py`` compares the two modes on a
-60 s talk (``results/longseq_parallel.json``; 8 alternated repeats, 2 threads on a quiet 2-core
-CPU): with the shipped tiny model the parallel mode is 2.8x faster at DDPM-500 and 3.0x at
-DDIM-50. At DDPM-500 its seam ratio is no worse (median 1.32 against 1.31 sequential, repeats
-1.18-1.57 against 1.11-1.41; the ground truth, which has no windows, gives 1.04); at DDIM-50 it is
-(1.42 against 1.33, every repeat of the parallel mode at 1.33 or above). The paper-scale network
-is 1.5x faster at DDIM-50 (its forward is bound by arithmetic on a CPU, so batching saves only
-the per-call overhead). So the command line's ``generate`` and the explorer use ``"parallel"``
-with DDPM and ``"sequential"`` with DDIM and DPM-Solver++ (:func:`generate_windows`; DPM-Solver++
-takes DDIM's mode unmeasured, being the other few-step sampler); the function's default stays
-the paper's ``"sequential"``.
+long talk, speed and seam ratios per sampler, with the shipped tiny model and the paper-scale
+network; its numbers are in ``benchmarks/results/longseq_parallel.json`` (and the README's
+long-talk note). After them the command line's ``generate`` and the explorer use ``"parallel"``
+with DDPM, where it is faster with seams no worse, and ``"sequential"`` with DDIM, whose seams it
+makes worse (:func:`generate_windows`, :data:`GENERATE_WINDOWS`; DPM-Solver++ takes DDIM's mode
+unmeasured, being the other few-step sampler, and a sampler the table does not name takes the
+paper's); the function's default stays the paper's ``"sequential"``.
 
 Reading audio files (:func:`load_audio`, :func:`check_audio`) lives here too: long sequences are
 where a user's own recording enters the package, and the command line and the explorer's
@@ -45,8 +44,7 @@ import torch
 
 from .checks import AudioError
 from .clip import AUDIO_LEN, FPS, N_POSES, N_PRE_POSES, SR
-from .diffusion import ddim_sample, ddpm_sample, dpmpp_sample
-from .sampling import SamplingConfig
+from .sampling import SAMPLERS, SamplingConfig
 
 __all__ = ["load_audio", "check_audio", "AUDIO_EXPECTED", "generate_long", "seam_jerk", "window_starts", "check_windows",
            "LONG_STRIDE", "WINDOW_MODES", "GENERATE_WINDOWS", "PARALLEL_WINDOW_BATCH", "generate_windows"]
@@ -54,7 +52,8 @@ __all__ = ["load_audio", "check_audio", "AUDIO_EXPECTED", "generate_long", "seam
 LONG_STRIDE = 30
 WINDOW_MODES = ("sequential", "parallel")
 # the command line's and the explorer's mode per sampler: the faster one where its seams are no
-# worse (benchmarks/longseq_parallel.py, the shipped model; see the module's docstring)
+# worse (benchmarks/longseq_parallel.py, the shipped model; see the module's docstring); a sampler
+# of SAMPLERS not named here gets the paper's "sequential"
 GENERATE_WINDOWS = {"ddpm": "parallel", "ddim": "sequential",
                     "dpmpp": "sequential"}   # few deterministic steps, as DDIM (not measured on its own)
 PARALLEL_WINDOW_BATCH = 16   # windows per denoiser call in parallel mode (32 rows with guidance)
@@ -62,10 +61,10 @@ PARALLEL_WINDOW_BATCH = 16   # windows per denoiser call in parallel mode (32 ro
 
 def generate_windows(sampler: str) -> str:
     """The window mode ``generate`` and the explorer use with ``sampler`` (a name in
-    :data:`~diffgesture_lite.sampling.SAMPLERS`)."""
-    if sampler not in GENERATE_WINDOWS:
-        raise ValueError(f"sampler must be one of {sorted(GENERATE_WINDOWS)}, got {sampler!r}")
-    return GENERATE_WINDOWS[sampler]
+    :data:`~diffgesture_lite.sampling.SAMPLERS`): :data:`GENERATE_WINDOWS`'s, else ``"sequential"``."""
+    if not isinstance(sampler, str) or sampler not in SAMPLERS:
+        raise ValueError(f"sampler must be one of {sorted(SAMPLERS)}, got {sampler!r}")
+    return GENERATE_WINDOWS.get(sampler, "sequential")
 
 
 def check_audio(audio, what: str = "audio") -> np.ndarray:
@@ -166,21 +165,22 @@ def check_windows(windows: str) -> str:
 
 
 @torch.no_grad()
-def generate_long(model, audio, seed_pose: torch.Tensor | None = None, words: torch.Tensor | None = None,
+def generate_long(model, audio, seed_poses: torch.Tensor | None = None, words: torch.Tensor | None = None,
                   speaker: int | None = None, generator: torch.Generator | None = None,
                   sampling: SamplingConfig | None = None, windows: str = "sequential",
                   window_batch: int = PARALLEL_WINDOW_BATCH, **overrides) -> torch.Tensor:
     """Gestures (T, pose_dim) in model space (mean-subtracted) for a 16 kHz waveform of any length.
 
-    T = floor(seconds * 15) (at least one 34-frame window). ``seed_pose`` (pose_dim,) or
-    (4, pose_dim) seeds the first window; ``words`` (T,) and ``speaker`` are needed only by models
+    T = floor(seconds * 15) (at least one 34-frame window). ``seed_poses`` (4, pose_dim), or one
+    pose (pose_dim,) repeated, seed the first window (default: the mean pose, zeros); ``words`` (T,) and ``speaker`` are needed only by models
     that use text or speaker context. ``sampling`` (a :class:`SamplingConfig`) and its fields as
     keywords choose the sampler, as for :meth:`DiffGesture.sample`; one generator (``generator``,
     else one seeded with ``sampling.seed``) runs through all windows. ``windows`` is
     ``"sequential"`` (the paper's: one window after another) or ``"parallel"`` (all windows in
     one batch, tied at every reverse step; see the module docstring), whose denoiser calls take
-    ``window_batch`` windows each (16 is fastest on a CPU, where larger calls fall out of the
-    cache; on a GPU give all of them).
+    ``window_batch`` windows each (the default, :data:`PARALLEL_WINDOW_BATCH`, is sized for a CPU,
+    where larger calls fall out of the cache; on a GPU give all of them). :meth:`DiffGesture.to_directions` turns the result into
+    unit direction vectors.
     """
     check_windows(windows)
     if isinstance(window_batch, bool) or not isinstance(window_batch, (int, np.integer)) or window_batch < 1:
@@ -197,34 +197,34 @@ def generate_long(model, audio, seed_pose: torch.Tensor | None = None, words: to
     total = (n_win - 1) * LONG_STRIDE + N
     a = np.pad(a, (0, max(0, int(np.ceil(total / FPS * SR)) + AUDIO_LEN - len(a))))
     device = model.null_context.device
-    if seed_pose is None:
-        seed = torch.zeros(n_pre, C)
+    if seed_poses is None:
+        seed_poses = torch.zeros(n_pre, C)
     else:
-        seed = torch.as_tensor(seed_pose, dtype=torch.float32)
-        if seed.shape == (C,):
-            seed = seed.expand(n_pre, C)
-        if seed.shape != (n_pre, C):
-            raise ValueError(f"seed_pose must have shape ({C},) or ({n_pre}, {C}), got {tuple(seed.shape)}")
+        seed_poses = torch.as_tensor(seed_poses, dtype=torch.float32)
+        if seed_poses.shape == (C,):
+            seed_poses = seed_poses.expand(n_pre, C)
+        if seed_poses.shape != (n_pre, C):
+            raise ValueError(f"seed_poses must have shape ({C},) or ({n_pre}, {C}), got {tuple(seed_poses.shape)}")
     if words is not None:
         words = torch.as_tensor(words)
         if words.ndim != 1 or words.shape[0] < T:
             raise ValueError(f"words must be one token per frame, (T >= {T},), got {tuple(words.shape)}")
         words = torch.nn.functional.pad(words, (0, total - T))
     g = generator if generator is not None else s.generator(device)
-    seed = seed.to(device)
+    seed_poses = seed_poses.to(device)
     starts = [w * LONG_STRIDE for w in range(n_win)]
     clips = [{"audio": torch.from_numpy(a[int(round(f0 * SR / FPS)):][:AUDIO_LEN]),
               "words": None if words is None else words[f0:f0 + N]} for f0 in starts]
     if windows == "parallel":
-        x = _sample_parallel(model, clips, seed, speaker, s, g, window_batch)  # (W, N, C)
+        x = _sample_parallel(model, clips, seed_poses, speaker, s, g, window_batch)  # (W, N, C)
     else:
         spk = None if speaker is None else torch.tensor([int(speaker)], device=device)
         x = []
         for clip in clips:
-            batch = {"poses": seed[None], "audio": clip["audio"][None].to(device),
+            batch = {"poses": seed_poses[None], "audio": clip["audio"][None].to(device),
                      "words": None if clip["words"] is None else clip["words"][None].to(device), "speaker": spk}
             x.append(model.sample(batch=batch, sampling=s, generator=g)[0].cpu())  # (N, C)
-            seed = x[-1][-n_pre:].to(device)  # the last 4 generated frames seed the next window
+            seed_poses = x[-1][-n_pre:].to(device)  # the last 4 generated frames seed the next window
     return _stitch(x, starts, n_pre)[:T]
 
 
@@ -243,13 +243,15 @@ def _stitch(windows, starts: list[int], n_pre: int) -> torch.Tensor:
     return out
 
 
-def _sample_parallel(model, clips: list[dict], seed: torch.Tensor, speaker, sampling: SamplingConfig,
+def _sample_parallel(model, clips: list[dict], seed_poses: torch.Tensor, speaker, sampling: SamplingConfig,
                      generator: torch.Generator, window_batch: int) -> torch.Tensor:
     """All W windows denoised as one batch, tied at every step (the module docstring). -> (W, N, C).
 
-    ``seed`` (n_pre, C) mean-subtracted seeds window 0; the others are seeded by their left
-    neighbour's x0_hat of the shared frames, refreshed at every step. The denoiser sees
-    ``window_batch`` windows per call (all windows still take each step together).
+    ``seed_poses`` (n_pre, C) mean-subtracted seed window 0; the others are seeded by their left
+    neighbour's x0_hat of the shared frames, refreshed at every step. The sampler's ``on_step``
+    hook ties x_t before every network call; ``eps_fn`` only predicts (and keeps the x0_hat the
+    next step's seeds come from). The denoiser sees ``window_batch`` windows per call (all windows
+    still take each step together).
     """
     cfg = model.cfg
     n_pre, N, C = cfg.n_pre_poses, cfg.n_poses, cfg.pose_dim
@@ -260,34 +262,30 @@ def _sample_parallel(model, clips: list[dict], seed: torch.Tensor, speaker, samp
     was_training = model.training
     model.eval()
     try:
-        seeds = model.normalize(seed).expand(W, n_pre, C).clone()                  # (W, n_pre, C) diffusion space
-        batch = {"poses": seeds, "audio": torch.stack([c["audio"] for c in clips]).to(device),  # (W, 36267)
+        window_seeds = model.normalize(seed_poses).expand(W, n_pre, C).clone()     # (W, n_pre, C) diffusion space
+        batch = {"poses": window_seeds, "audio": torch.stack([c["audio"] for c in clips]).to(device),  # (W, 36267)
                  "words": None if clips[0]["words"] is None else torch.stack([c["words"] for c in clips]).to(device),
                  "speaker": None if speaker is None else torch.full((W,), int(speaker), device=device)}
         rest = model.batch_context(batch)[..., C + 1:]     # (W, N, ctx_dim - C - 1): audio, text, speaker
         guidance = s.guidance
 
-        def eps_fn(x: torch.Tensor, t: int) -> torch.Tensor:
-            # tie x_t: window w+1's first n_pre frames are window w's frames S..S+n_pre (in place,
-            # so that the sampler steps from the tied state)
+        def tie(x: torch.Tensor, t: int) -> torch.Tensor:
+            # x_t tied: window w+1's first n_pre frames are window w's frames S..S+n_pre (the
+            # sampler calls the network on this state and steps from it)
+            x = x.clone()
             x[1:, :n_pre] = x[:-1, S:S + n_pre]
-            ctx = torch.cat([model.seed_channel(seeds), rest], -1)          # (W, N, ctx_dim)
+            return x
+
+        def eps_fn(x: torch.Tensor, t: int) -> torch.Tensor:
+            ctx = torch.cat([model.seed_channel(window_seeds), rest], -1)   # (W, N, ctx_dim)
             eps = torch.cat([model.guided_eps_fn(ctx[i:i + window_batch], guidance)(x[i:i + window_batch], t)
                              for i in range(0, W, window_batch)])         # (W, N, C)
             # x0_hat = (x_t - sqrt(1 - alphabar_t) eps) / sqrt(alphabar_t): the next step's seeds
             x0_hat = (x - sched.sqrt_one_minus_alpha_bars[t] * eps) / sched.sqrt_alpha_bars[t]
-            seeds[1:] = x0_hat[:-1, S:S + n_pre]
+            window_seeds[1:] = x0_hat[:-1, S:S + n_pre]
             return eps
 
-        kw = dict(generator=generator, device=device)
-        shape = (W, N, C)
-        if s.sampler == "ddpm":
-            x = ddpm_sample(eps_fn, sched, shape, strategy=s.make_strategy(sched.num_steps), **kw)
-        elif s.sampler == "ddim":
-            x = ddim_sample(eps_fn, sched, shape, steps=s.ddim_steps, eta=s.eta,
-                            strategy=s.make_strategy(sched.num_steps), **kw)
-        else:   # "dpmpp": deterministic, no strategy
-            x = dpmpp_sample(eps_fn, sched, shape, steps=s.dpmpp_steps, **kw)
+        x = s.run(eps_fn, sched, (W, N, C), generator=generator, device=device, on_step=tie)
         return model.denormalize(x).cpu()
     finally:
         model.train(was_training)

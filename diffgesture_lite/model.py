@@ -10,7 +10,9 @@ Pose space. Data come as mean-subtracted direction vectors (the paper's dataset 
 ``mean_dir``). With ``cfg.standardize`` the model also divides every dimension by its training
 standard deviation (the buffer ``pose_scale``; ones otherwise), so the diffusion runs on
 unit-variance data. ``loss`` and ``sample`` take and return mean-subtracted poses and do the
-scaling inside; :meth:`to_directions` adds the mean back. Both buffers are in the state dict, so a
+scaling inside; :meth:`to_directions` adds the mean back (:meth:`pose_mean`: the buffer, or the
+default training split's mean for a fresh model whose buffer was never set) and is the one way
+from a model's poses to unit direction vectors. Both buffers are in the state dict, so a
 checkpoint carries them and ``.to()`` moves them.
 
 How to sample (sampler, stabilizer strategy, guidance, ...) is a
@@ -29,7 +31,7 @@ from .checks import check_guidance
 from .config import ModelConfig
 from .context import SpeakerEncoder, TextEncoder
 from .denoiser import build_denoiser
-from .diffusion import VarianceSchedule, ddim_sample, ddpm_sample, dpmpp_sample, extract, q_sample
+from .diffusion import VarianceSchedule, extract, q_sample
 from .encoder import WavEncoder
 from .sampling import SAMPLERS, SamplingConfig
 from .skeleton import normalize_dirs
@@ -79,9 +81,28 @@ class DiffGesture(nn.Module):
         """The model's diffusion space (..., C) -> mean-subtracted poses."""
         return x * self.pose_scale.to(x)
 
+    def has_pose_statistics(self) -> bool:
+        """Whether the dataset mean was set (:meth:`set_pose_statistics`, or a checkpoint's buffers);
+        a fresh model's ``mean_dir`` buffer is all zeros."""
+        return bool(self.mean_dir.abs().sum() > 0)
+
+    def pose_mean(self) -> torch.Tensor:
+        """The mean direction vector (C,) the model's poses are centred on: the ``mean_dir`` buffer
+        once set, else (a fresh model) the default training split's,
+        :func:`~diffgesture_lite.data.train_mean_dir` of the config's skeleton, which is what the
+        default splits centre their poses on."""
+        if self.has_pose_statistics():
+            return self.mean_dir
+        from .data import train_mean_dir
+
+        return train_mean_dir(self.cfg.skeleton).to(self.mean_dir)
+
     def to_directions(self, poses: torch.Tensor) -> torch.Tensor:
-        """Mean-subtracted poses (..., C) -> unit direction vectors: add the mean back, renormalise."""
-        return normalize_dirs(poses + self.mean_dir.to(poses), self.cfg.skeleton)
+        """Mean-subtracted poses (..., C) -> unit direction vectors: add :meth:`pose_mean` back,
+        renormalise. The one way back from what :meth:`sample` returns."""
+        if poses.shape[-1] != self.cfg.pose_dim:
+            raise ValueError(f"poses must be (..., {self.cfg.pose_dim}), got {tuple(poses.shape)}")
+        return normalize_dirs(poses + self.pose_mean().to(poses), self.cfg.skeleton)
 
     # ------------------------------------------------------------------------------------------
     # context
@@ -258,7 +279,8 @@ class DiffGesture(nn.Module):
                batch: Mapping | None = None, sampling: SamplingConfig | None = None, generator: torch.Generator | None = None,
                x_T: torch.Tensor | None = None, unconditional: bool = False, return_trajectory: bool = False,
                **overrides):
-        """Generate (B, N, C) mean-subtracted direction vectors.
+        """Generate (B, N, C) mean-subtracted direction vectors (:meth:`to_directions` makes them unit
+        direction vectors).
 
         The context is either ``seed_poses`` (B, n_pre, C) with ``audio`` (B, 36267), ``words``
         (B, N), ``speaker`` (B,) as the config needs, or ``batch``, a dict as :meth:`loss` takes
@@ -286,23 +308,14 @@ class DiffGesture(nn.Module):
             raise ValueError("give the context either as batch= or as seed_poses with audio/words/speaker, "
                              "not both")
         s = self.resolve_sampling(sampling, **overrides)
-        T = self.schedule.num_steps
         was_training = self.training
         self.eval()
         try:
             ctx = self.batch_context(self._normalized_seed(batch))
             eps_fn = self.guided_eps_fn(ctx, 0.0 if unconditional else s.guidance)
             shape = (ctx.shape[0], self.cfg.n_poses, self.cfg.pose_dim)
-            device = ctx.device
-            kw = dict(generator=generator if generator is not None else s.generator(device), device=device,
-                      x_T=x_T, return_trajectory=return_trajectory)
-            if s.sampler == "ddpm":
-                out = ddpm_sample(eps_fn, self.schedule, shape, strategy=s.make_strategy(T), **kw)
-            elif s.sampler == "ddim":
-                out = ddim_sample(eps_fn, self.schedule, shape, steps=s.ddim_steps, eta=s.eta,
-                                  strategy=s.make_strategy(T), **kw)
-            else:   # "dpmpp": deterministic, no strategy
-                out = dpmpp_sample(eps_fn, self.schedule, shape, steps=s.dpmpp_steps, **kw)
+            out = s.run(eps_fn, self.schedule, shape, generator=generator, device=ctx.device, x_T=x_T,
+                        return_trajectory=return_trajectory)
             # back from the diffusion space to mean-subtracted poses (the trajectory too)
             if return_trajectory:
                 return self.denormalize(out[0]), self.denormalize(out[1])

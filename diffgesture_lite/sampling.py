@@ -2,7 +2,10 @@
 
 Everything that chooses *how* a trained DiffGesture draws a clip, named, defaulted and checked
 here once; :meth:`DiffGesture.sample`, the command line, the explorer, the evaluation and the
-benchmarks all take a SamplingConfig (or its fields as keywords, validated through it):
+benchmarks all take a SamplingConfig (or its fields as keywords, validated through it), and every
+clip is drawn by :meth:`SamplingConfig.run`, which runs the sampler the config names from the
+registry :data:`SAMPLERS` (a :class:`~diffgesture_lite.checks.Registry`, name -> :class:`Sampler`;
+a new sampler is one entry there):
 
 ================  ==========================================================================
 ``strategy``      the Diffusion Gesture Stabilizer's noise z(t): a name in ``STRATEGIES`` or a
@@ -60,17 +63,28 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
 
 import torch
 
 from .checks import (
     RANGES,
+    Registry,
     SettingError,
     check_ddim_steps,
     check_dpmpp_steps,
     check_eta,
     check_guidance,
     check_seed,
+)
+from .diffusion import (
+    EpsFn,
+    OnStep,
+    VarianceSchedule,
+    ddim_sample,
+    ddim_timesteps,
+    ddpm_sample,
+    dpmpp_sample,
 )
 from .stabilizer import (
     AUTHORS_RAMP,
@@ -83,11 +97,8 @@ from .stabilizer import (
     make_strategy,
 )
 
-__all__ = ["SamplingConfig", "SAMPLERS", "STRATEGIES", "RAMPS", "RANGES", "SettingError", "check_guidance",
-           "check_eta", "check_ddim_steps", "check_dpmpp_steps", "check_seed"]
-
-SAMPLERS = ("ddpm", "ddim", "dpmpp")
-DETERMINISTIC_SAMPLERS = ("dpmpp",)   # no noise z(t) at all: the strategy has nothing to shape
+__all__ = ["SamplingConfig", "Sampler", "SAMPLERS", "STRATEGIES", "RAMPS", "RANGES", "SettingError",
+           "check_guidance", "check_eta", "check_ddim_steps", "check_dpmpp_steps", "check_seed"]
 
 # old keyword -> its name now, so that a renamed keyword gets a helpful error
 RENAMED = {"noise": "strategy", "schedule": "ramp", "steps": "ddim_steps"}
@@ -117,8 +128,7 @@ class SamplingConfig:
         if not isinstance(s, NoiseStrategy) and (not isinstance(s, str) or s not in STRATEGIES):
             raise SettingError(f"unknown noise strategy {s!r}; expected one of {STRATEGIES} or a NoiseStrategy")
         check_ramp(self.ramp)
-        if self.sampler not in SAMPLERS:
-            raise SettingError(f"unknown sampler {self.sampler!r}; expected one of {SAMPLERS}")
+        SAMPLERS.lookup(self.sampler)
         norm = {"ddim_steps": check_ddim_steps(self.ddim_steps), "eta": check_eta(self.eta),
                 "dpmpp_steps": check_dpmpp_steps(self.dpmpp_steps), "seed": check_seed(self.seed)}
         if self.t0 is not None:
@@ -159,12 +169,27 @@ class SamplingConfig:
         t0 = min(AUTHORS_T0, num_steps) if self.t0 is None else check_t0(self.t0, num_steps)
         out = replace(self, t0=t0, guidance=check_guidance(self.guidance if self.guidance is not None
                                                            else guidance))
-        if self.sampler == "ddim":
-            check_ddim_steps(self.ddim_steps, num_steps)
-        if self.sampler == "dpmpp":
-            check_dpmpp_steps(self.dpmpp_steps, num_steps)
+        SAMPLERS[self.sampler].check(out, num_steps)
         out.make_strategy(num_steps)
         return out
+
+    def run(self, eps_fn: EpsFn, schedule: VarianceSchedule, shape, *, generator: torch.Generator | None = None,
+            device=None, x_T: torch.Tensor | None = None, return_trajectory: bool = False,
+            on_step: OnStep | None = None):
+        """Draw samples of ``shape`` (B, N, C) with the sampler this config names:
+        ``SAMPLERS[self.sampler](eps_fn, schedule, shape, self, ...)``, the one way a clip is
+        sampled (:meth:`DiffGesture.sample` and the parallel windows of long talks both call it).
+
+        ``eps_fn(x_t, t)`` is the (guided) network, ``schedule`` the model's
+        :class:`~diffgesture_lite.diffusion.VarianceSchedule`; ``generator`` defaults to one seeded
+        with :attr:`seed` on ``device``; ``x_T``, ``return_trajectory`` and the per-step hook
+        ``on_step(x_t, t) -> x_t`` are the samplers' of :mod:`~diffgesture_lite.diffusion`. Call it
+        on a resolved config (:meth:`resolve`, :meth:`DiffGesture.resolve_sampling`).
+        """
+        if generator is None:
+            generator = self.generator(device)
+        return SAMPLERS[self.sampler](eps_fn, schedule, shape, self, generator=generator, device=device, x_T=x_T,
+                                      return_trajectory=return_trajectory, on_step=on_step)
 
     def make_strategy(self, num_steps: int) -> NoiseStrategy:
         """The noise strategy these settings select, for a schedule of ``num_steps`` steps."""
@@ -182,13 +207,7 @@ class SamplingConfig:
         and none at all when eta = 0 (deterministic DDIM ignores the strategy). DPM-Solver++: none
         (it solves the probability-flow ODE).
         """
-        from .diffusion import ddim_timesteps
-
-        if self.sampler == "ddpm":
-            return list(range(num_steps, 1, -1))
-        if self.sampler in DETERMINISTIC_SAMPLERS or self.eta == 0:
-            return []
-        return ddim_timesteps(num_steps, self.ddim_steps)[:-1]
+        return SAMPLERS[self.sampler].noise_steps(self, num_steps)
 
     # -------------------------------------------------------------------------- reporting
 
@@ -205,9 +224,10 @@ class SamplingConfig:
         (the ramp is named when it is not the authors'; DPM-Solver++ names no strategy, it draws
         no noise). Call it on a resolved config."""
         guidance = "" if self.guidance is None else f", guidance {self.guidance:g}"
-        if self.sampler == "dpmpp":
-            return f"dpmpp-{self.dpmpp_steps} (deterministic){guidance}"
-        sampler = f"ddpm-{num_steps}" if self.sampler == "ddpm" else f"ddim-{self.ddim_steps} (eta {self.eta:g})"
+        entry = SAMPLERS[self.sampler]
+        sampler = entry.label(self, num_steps)
+        if entry.deterministic:
+            return f"{sampler}{guidance}"
         s = self.strategy.name if isinstance(self.strategy, NoiseStrategy) else self.strategy
         ramp = check_ramp(self.ramp)[0]
         if s == "smooth" and ramp != AUTHORS_RAMP:
@@ -216,3 +236,61 @@ class SamplingConfig:
         return f"{sampler}, {s}{t0}{guidance}"
 
 
+# ----------------------------------------------------------------------------------------------
+# the samplers
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Sampler:
+    """One entry of :data:`SAMPLERS`: how a sampler of :mod:`~diffgesture_lite.diffusion` runs from
+    a :class:`SamplingConfig`, and what the config's other methods need to know of it.
+
+    Calling the entry, ``SAMPLERS[name](eps_fn, schedule, shape, cfg, generator=..., device=...,
+    x_T=..., return_trajectory=..., on_step=...)``, runs ``run`` with the same arguments.
+
+    ``run``          ``(eps_fn, schedule, shape, cfg, **kw)`` -> x_0, or (x_0, trajectory)
+    ``check``        ``(cfg, num_steps)``: raises a SettingError if the config's settings of this
+                     sampler do not fit a model of T = ``num_steps`` steps (:meth:`SamplingConfig.resolve`)
+    ``noise_steps``  ``(cfg, num_steps)`` -> the t at which noise z(t) is drawn (:meth:`SamplingConfig.noise_steps`)
+    ``label``        ``(cfg, num_steps)`` -> the sampler's part of :meth:`SamplingConfig.describe`
+    ``deterministic`` no noise z(t) at all: the strategy has nothing to shape (``describe`` names none)
+    """
+
+    run: Callable[..., Any]
+    check: Callable[[SamplingConfig, int], Any]
+    noise_steps: Callable[[SamplingConfig, int], list[int]]
+    label: Callable[[SamplingConfig, int], str]
+    deterministic: bool = False
+
+    def __call__(self, eps_fn: EpsFn, schedule: VarianceSchedule, shape, cfg: SamplingConfig, **kw):
+        return self.run(eps_fn, schedule, shape, cfg, **kw)
+
+
+def _run_ddpm(eps_fn, schedule, shape, cfg: SamplingConfig, **kw):
+    return ddpm_sample(eps_fn, schedule, shape, strategy=cfg.make_strategy(schedule.num_steps), **kw)
+
+
+def _run_ddim(eps_fn, schedule, shape, cfg: SamplingConfig, **kw):
+    return ddim_sample(eps_fn, schedule, shape, steps=cfg.ddim_steps, eta=cfg.eta,
+                       strategy=cfg.make_strategy(schedule.num_steps), **kw)
+
+
+def _run_dpmpp(eps_fn, schedule, shape, cfg: SamplingConfig, **kw):
+    return dpmpp_sample(eps_fn, schedule, shape, steps=cfg.dpmpp_steps, **kw)   # deterministic: no strategy
+
+
+SAMPLERS: Registry = Registry("sampler", {
+    # the paper's: all T steps, noise z(t) at t = T..2 (sigma_1 = 0)
+    "ddpm": Sampler(run=_run_ddpm, check=lambda cfg, T: None,
+                    noise_steps=lambda cfg, T: list(range(T, 1, -1)),
+                    label=lambda cfg, T: f"ddpm-{T}"),
+    # DDIM's timesteps but the last, and no noise at all with eta = 0
+    "ddim": Sampler(run=_run_ddim, check=lambda cfg, T: check_ddim_steps(cfg.ddim_steps, T),
+                    noise_steps=lambda cfg, T: [] if cfg.eta == 0 else ddim_timesteps(T, cfg.ddim_steps)[:-1],
+                    label=lambda cfg, T: f"ddim-{cfg.ddim_steps} (eta {cfg.eta:g})"),
+    # DPM-Solver++(2M): the probability-flow ODE, no noise
+    "dpmpp": Sampler(run=_run_dpmpp, check=lambda cfg, T: check_dpmpp_steps(cfg.dpmpp_steps, T),
+                     noise_steps=lambda cfg, T: [], label=lambda cfg, T: f"dpmpp-{cfg.dpmpp_steps} (deterministic)",
+                     deterministic=True),
+})

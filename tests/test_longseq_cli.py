@@ -50,13 +50,13 @@ def test_windows_seeds_and_crossfade():
         generate_long(m, audio, steps=5)                                # settings are validated once, up front
 
 
-def test_given_seed_pose_and_bad_seed_shape():
+def test_given_seed_poses_and_bad_seed_shape():
     m = _RecordingModel()
     audio = np.random.default_rng(0).normal(0, 0.1, SR * 3).astype(np.float32)
-    generate_long(m, audio, seed_pose=torch.full((27,), 0.5))
+    generate_long(m, audio, seed_poses=torch.full((27,), 0.5))
     assert torch.equal(m.seeds[0], torch.full((4, 27), 0.5))
     with pytest.raises(ValueError, match=r"\(27,\) or \(4, 27\)"):
-        generate_long(m, audio, seed_pose=torch.zeros(3, 27))
+        generate_long(m, audio, seed_poses=torch.zeros(3, 27))
 
 
 def test_load_audio_mixes_to_mono_and_resamples(tmp_path):

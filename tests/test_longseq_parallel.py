@@ -57,10 +57,10 @@ def test_one_window_is_the_same_in_both_modes(model, kw):
 @pytest.mark.parametrize("kw", [*SAMPLERS[1:4], SAMPLERS[-1]],
                          ids=["ddpm-smooth", "ddim-eta0", "ddim-eta1-thresholding", "dpmpp"])
 def test_windows_are_tied_at_every_step(model, audio, kw):
-    seed_pose = torch.linspace(-0.2, 0.2, 27)
+    seed_poses = torch.linspace(-0.2, 0.2, 27)
     calls, h = _record_denoiser(model)
     try:
-        out = generate_long(model, audio, seed_pose=seed_pose, windows="parallel", seed=1, **kw)
+        out = generate_long(model, audio, seed_poses=seed_poses, windows="parallel", seed=1, **kw)
     finally:
         h.remove()
     W, C, S = len(window_starts(150)), 27, LONG_STRIDE
@@ -73,7 +73,7 @@ def test_windows_are_tied_at_every_step(model, audio, kw):
         assert x.shape == (2 * W, 34, C)                          # conditional and unconditional halves
         x, ctx = x[:W], ctx[:W]
         torch.testing.assert_close(x[1:, :4], x[:-1, S:S + 4], rtol=0, atol=0)   # x_t tied before the step
-        torch.testing.assert_close(ctx[0, :4, :C], model.normalize(seed_pose).expand(4, C))  # window 0: the seed
+        torch.testing.assert_close(ctx[0, :4, :C], model.normalize(seed_poses).expand(4, C))  # window 0: the seed
         assert torch.all(ctx[:, :4, C] == 1) and torch.all(ctx[:, 4:, :C + 1] == 0)       # indicator, zeros after
         if prev_x0 is not None:   # the others: the left neighbour's x0_hat of the shared frames, one step back
             torch.testing.assert_close(ctx[1:, :4, :C], prev_x0[:-1, S:S + 4], rtol=1e-4, atol=1e-4)

@@ -120,7 +120,7 @@ def test_noise_steps():
 
 
 def test_registries():
-    assert SAMPLERS == ("ddpm", "ddim", "dpmpp")
+    assert tuple(SAMPLERS) == ("ddpm", "ddim", "dpmpp") and all(callable(f) for f in SAMPLERS.values())
     assert set(STRATEGIES) == {"naive", "constant", "thresholding", "smooth"}
     assert {"quadratic", "linear", "cosine", "step"} <= set(RAMPS)
 

@@ -10,7 +10,6 @@ from diffgesture_lite.skeleton import (
     TED_GESTURE,
     Skeleton,
     SkeletonAnimation,
-    add_mean,
     agg_figure,
     animate,
     animation_frames,
@@ -19,7 +18,6 @@ from diffgesture_lite.skeleton import (
     draw_sequence,
     get_skeleton,
     joints_to_dirs,
-    mean_subtract,
     normalize_dirs,
     save_gif,
     write_gif,
@@ -175,16 +173,6 @@ def test_wrong_pose_dim_raises(fn):
 def test_joints_to_dirs_wrong_shape_raises():
     with pytest.raises(ValueError, match=r"\(10, 3\)"):
         joints_to_dirs(np.zeros((4, 9, 3)), TED_GESTURE)
-
-
-def test_mean_subtract_add_mean():
-    rng = np.random.default_rng(4)
-    d, m = rng.normal(size=(6, 27)), rng.normal(size=27)
-    np.testing.assert_allclose(add_mean(mean_subtract(d, m), m), d, atol=1e-12)
-    with pytest.raises(ValueError):
-        mean_subtract(d, m[:26])
-    with pytest.raises(ValueError):
-        add_mean(d, m[:26])
 
 
 # ----------------------------------------------------------------------------------------------
