@@ -69,7 +69,7 @@ def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) 
     model = DiffGesture(cfg)
     # validation every VAL_EVERY steps: notebook 08 re-runs the first VAL_EVERY steps (inside the
     # lr warm-up, so they do not depend on the run's length) and compares
-    hist = train(model, data["train"], data["val"], steps=steps, batch_size=32, seed=seed, val_every=VAL_EVERY,
+    hist = train(model, data["train"], data["val"], train_steps=steps, batch_size=32, seed=seed, val_every=VAL_EVERY,
                  progress=False, **RECIPES["course"])
     t = time.perf_counter()
     res = evaluate(model, data["test"], data["train48"], ae, controls=False,

@@ -57,7 +57,7 @@ def _child(argv) -> None:
 
         torch.manual_seed(0)
         ds = SyntheticCoSpeech("train", n_talks=a.talks)
-        hist = train(DiffGesture(preset("tiny")), ds, steps=a.steps, batch_size=32, progress=False)
+        hist = train(DiffGesture(preset("tiny")), ds, train_steps=a.steps, batch_size=32, progress=False)
         info = {"windows": len(ds), "steps": a.steps, "steps_per_second": hist["steps_per_second"]}
     elif a.job == "sample":
         from diffgesture_lite import SyntheticCoSpeech

@@ -88,7 +88,7 @@ def run_one(name: str, steps: int, seed: int, data: dict, ae, test_talks: int = 
         data[talks] = SyntheticCoSpeech("train", cfg.skeleton, n_talks=talks)
     torch.manual_seed(seed)
     model = DiffGesture(cfg)
-    hist = train(model, data[talks], data["val"], steps=steps, batch_size=32, seed=seed, val_every=steps,
+    hist = train(model, data[talks], data["val"], train_steps=steps, batch_size=32, seed=seed, val_every=steps,
                  progress=False, **train_kw)
     test = data["test"]
     score = make_scorer(test, data[48], ae, seed=seed)

@@ -92,7 +92,7 @@ def run(opts: Options) -> dict:
     ceiling = matmul_gflops(repeats=opts.pick(20, 5))
     gflops = {k: flops[k]["total"] / s[k]["median"] / 1e9 for k in flops}
     step = s["train_step"]["median"]
-    shipped_steps = int(shipped.get("steps", 0))
+    shipped_steps = int(shipped.get("train_steps", 0))
     projected = shipped_steps * s["course_step"]["median"] / 60
     rows = [
         row("training step, batch 32 (loss + backward + clip + Adam)", 1 / step, "steps/s"),

@@ -168,7 +168,7 @@ def cmd_train(args) -> dict:
     from .data import SyntheticCoSpeech
     from .distributed import init_distributed
     from .model import DiffGesture
-    from .train import RECIPES, TrainSetupError, train
+    from .train import RECIPES, TrainSetupError, default_recipe, train
 
     out = Path(args.out)
     if args.resume is not None and Path(args.resume).resolve() == out.resolve():
@@ -186,8 +186,8 @@ def cmd_train(args) -> dict:
     cfg = preset(args.preset, backbone=args.backbone, **flags)
     if state is not None:   # before the data are built
         _user_input("--resume", state.check_config, cfg)
-    recipe = args.recipe or ("course" if args.preset == "tiny" else "paper")
-    steps = args.steps or (state.steps if state is not None else 6000)
+    recipe = args.recipe or default_recipe(cfg)
+    train_steps = args.train_steps or (state.train_steps if state is not None else 6000)
     settings = dict(RECIPES[recipe])
     if args.ema_decay is not None:
         settings["ema_decay"] = args.ema_decay
@@ -198,7 +198,7 @@ def cmd_train(args) -> dict:
     va = SyntheticCoSpeech("val", cfg.skeleton, seed=args.data_seed)
     model = DiffGesture(cfg).to(device)
     try:
-        hist = train(model, tr, va, steps=steps, max_seconds=args.minutes * 60 if args.minutes else None,
+        hist = train(model, tr, va, train_steps=train_steps, max_seconds=args.minutes * 60 if args.minutes else None,
                      batch_size=args.batch_size, seed=args.seed, val_every=args.val_every, progress=not args.quiet,
                      accumulate=args.accumulate, stop_at=args.stop_at, resume=state, amp=args.amp, **settings)
     except TrainSetupError as e:   # raised before the first step
@@ -207,11 +207,11 @@ def cmd_train(args) -> dict:
         torch.distributed.destroy_process_group()
     if rank != 0:   # one writer: process 0
         return {}
-    info = {"command": " ".join(["python -m diffgesture_lite", *sys.argv[1:]]), "steps": hist["step"][-1],
+    info = {"command": " ".join(["python -m diffgesture_lite", *sys.argv[1:]]), "train_steps": hist["step"][-1],
             "seconds": round(hist["seconds"], 1), "final_val_loss": hist["val_loss"][-1], "seed": args.seed,
             "data_seed": args.data_seed, "batch_size": args.batch_size, "recipe": recipe,
             "train_settings": settings, "train_talks": len(tr.talks), "train_voice": args.voice, "torch": torch.__version__,
-            "threads": torch.get_num_threads(), "steps_planned": steps, "processes": world,
+            "threads": torch.get_num_threads(), "train_steps_planned": train_steps, "processes": world,
             "accumulate": args.accumulate, "device": device.type, "amp": args.amp, "resumed_from": args.resume}
     if not math.isfinite(info["final_val_loss"]):
         raise UsageError(f"the run diverged (validation loss {info['final_val_loss']}); nothing was written: "
@@ -225,7 +225,7 @@ def cmd_train(args) -> dict:
         raise UsageError(str(e)) from None
     with _writing([out / "history.json"], args.overwrite) as (tmp,):
         tmp.write_text(json.dumps(history))
-    print(f"trained {info['steps']} steps in {info['seconds']} s, val loss {info['final_val_loss']:.4f}; wrote {out}")
+    print(f"trained {info['train_steps']} steps in {info['seconds']} s, val loss {info['final_val_loss']:.4f}; wrote {out}")
     return info
 
 
@@ -239,11 +239,11 @@ def cmd_train_ae(args) -> dict:
         _out_file(f, args.overwrite)
     tr = SyntheticCoSpeech("train", args.skeleton, seed=args.data_seed)
     te = SyntheticCoSpeech("test", args.skeleton, seed=args.data_seed)
-    ae, losses = train_pose_autoencoder(tr.poses, steps=args.steps, seed=args.seed, progress=not args.quiet)
+    ae, losses = train_pose_autoencoder(tr.poses, steps=args.train_steps, seed=args.seed, progress=not args.quiet)
     import torch
     with torch.no_grad():
         test_mse = float(torch.nn.functional.mse_loss(ae(te.poses), te.poses))
-    info = {"steps": args.steps, "seed": args.seed, "train_mse_last100": sum(losses[-100:]) / 100,
+    info = {"train_steps": args.train_steps, "seed": args.seed, "train_mse_last100": sum(losses[-100:]) / 100,
             "test_mse": test_mse, "test_pose_var": float(te.poses.var())}
     _finite([info["train_mse_last100"], test_mse], "the auto-encoder's loss")
     with _writing(files, args.overwrite) as (tmp_weights, _):
@@ -328,6 +328,7 @@ def cmd_demo(args) -> dict:
 
     from .clip import FPS, SR
     from .data import make_talk
+    from .evaluate import model_label
     from .longseq import generate_windows
     from .metrics import audio_beats, beat_consistency, jitter, train_mean_change
     from .skeleton import animation_frames, dirs_to_joints, write_gif
@@ -372,7 +373,7 @@ def cmd_demo(args) -> dict:
         _save_npz(npz, dirs, sk)
         t = time.perf_counter()
         frames = animation_frames([dirs_to_joints(dirs, sk), dirs_to_joints(talk.dirs[:T], sk)], sk, fps=FPS,
-                                  titles=["DiffGesture (tiny)", "ground truth"], audio=audio, onsets=onsets)
+                                  titles=[model_label(model), "ground truth"], audio=audio, onsets=onsets)
         write_gif(frames, gif, fps=FPS)
         report["timings_s"]["gif"] = round(time.perf_counter() - t, 2)
         report["timings_s"]["total"] = round(time.perf_counter() - t_all, 2)
@@ -514,8 +515,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train a model on the synthetic talks")
     t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
-    t.add_argument("--recipe", default=None, choices=sorted(RECIPES),
-                   help="training recipe (default: course for the tiny preset, paper otherwise)")
+    t.add_argument("--recipe", default=None, choices=RECIPES,
+                   help="training recipe (default: course for a preset with the course's model recipe, the "
+                        "tiny one; paper otherwise)")
     t.add_argument("--talks", type=_positive(int, 1000), default=None,
                    help="training talks, up to 1000 (default: the split's 48)")
     t.add_argument("--ema-decay", type=float, default=None,
@@ -526,8 +528,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--voice", default="plain", choices=VOICES,
                    help="training talks' voice: plain (the test split's) or varied (a voice drawn per talk)")
     t.add_argument("--out", required=True, help="checkpoint folder to write")
-    t.add_argument("--steps", type=_positive(int), default=None,
-                   help="training steps, the length of the lr schedule (default 6000; with --resume the run's own)")
+    t.add_argument("--train-steps", "--steps", dest="train_steps", type=_positive(int), default=None,
+                   help="training steps, the length of the lr schedule (default 6000; with --resume the run's own; "
+                        "--steps is its old name)")
     t.add_argument("--stop-at", type=_positive(int), default=None,
                    help="end after this step, the lr schedule unchanged (continue later with --resume)")
     t.add_argument("--resume", default=None, metavar="DIR",
@@ -554,7 +557,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--out", default=str(asset_path("pose_ae")),
                    help="path stem: writes STEM.safetensors and STEM.json (default: the package's assets/pose_ae)")
     a.add_argument("--skeleton", default="ted_gesture", choices=sorted(SKELETONS))
-    a.add_argument("--steps", type=_positive(int), default=3000, help="training steps")
+    a.add_argument("--train-steps", "--steps", dest="train_steps", type=_positive(int), default=3000,
+                   help="training steps (default 3000; --steps is its old name)")
     a.add_argument("--seed", type=_seed, default=0)
     a.add_argument("--data-seed", type=_seed, default=0)
     a.add_argument("--overwrite", action="store_true", help="replace STEM.safetensors and STEM.json")

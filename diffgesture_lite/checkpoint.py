@@ -39,7 +39,8 @@ from .model import DiffGesture
 from .resources import DEFAULT_MODEL_PATH
 
 __all__ = ["save_model", "load_model", "save_training_state", "load_training_state", "CheckpointError",
-           "check_output_file", "staged", "DEFAULT_MODEL_PATH", "FORMAT", "STATE_FORMAT"]
+           "check_output_file", "staged", "train_info", "LEGACY_INFO_KEYS", "DEFAULT_MODEL_PATH", "FORMAT",
+           "STATE_FORMAT"]
 
 FORMAT = "diffgesture_lite/1"
 STATE_FORMAT = "diffgesture_lite/train_state/1"
@@ -49,6 +50,22 @@ STATE_TENSORS, STATE_META = "train_state.safetensors", "train_state.json"
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, truncated, corrupt or does not match its config."""
+
+
+# keys of a checkpoint's training info (model.json's "info") as ``train`` wrote them before the
+# step counts were named for what they count -> their names now. The shipped checkpoints hold the
+# old keys; :func:`train_info` (and so :func:`load_model`) reads both.
+LEGACY_INFO_KEYS = {"steps": "train_steps", "steps_planned": "train_steps_planned"}
+
+
+def train_info(info) -> dict:
+    """A checkpoint's training info with every legacy key of :data:`LEGACY_INFO_KEYS` also under
+    its name now (the old key stays, as the file has it); ``{}`` for a checkpoint without info."""
+    out = dict(info) if isinstance(info, dict) else {}
+    for old, new in LEGACY_INFO_KEYS.items():
+        if old in out and new not in out:
+            out[new] = out[old]
+    return out
 
 
 def _sha256(path: Path) -> str:
@@ -144,8 +161,9 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
     """Load a checkpoint folder (default: the shipped tiny model in ``assets/tiny_model``).
 
     The returned model is in eval mode, with its buffers ``mean_dir`` and ``pose_scale``
-    (pose_dim,) and ``model.meta``. A checkpoint written before those buffers existed gets its
-    mean from ``model.json`` and unit scale.
+    (pose_dim,), ``model.meta`` (``model.json``, its ``info`` read by :func:`train_info`) and
+    ``model.checkpoint_path`` (the folder). A checkpoint written before those buffers existed gets
+    its mean from ``model.json`` and unit scale.
     """
     from safetensors import SafetensorError
     from safetensors.torch import load_file
@@ -188,7 +206,8 @@ def load_model(path: str | Path | None = None, device: str | torch.device = "cpu
     if bad:
         raise CheckpointError(f"weights in {path} hold NaN or infinite values ({bad[:5]}): a run that diverged")
     model.load_state_dict(state)
-    model.meta = meta
+    model.meta = meta | {"info": train_info(meta.get("info"))}
+    model.checkpoint_path = path
     return model.to(device).eval()
 
 
@@ -226,7 +245,7 @@ def save_training_state(state, path: str | Path, overwrite: bool = False) -> Pat
                   metadata={"format": STATE_FORMAT})
         meta = {
             "format": STATE_FORMAT, "package_version": __version__,
-            "step": state.step, "steps": state.steps, "pos": state.pos, "settings": state.settings,
+            "step": state.step, "train_steps": state.train_steps, "pos": state.pos, "settings": state.settings,
             "config": state.config, "base_lrs": state.base_lrs, "ema_updates": state.ema_updates,
             "optimizer_param_groups": state.optimizer["param_groups"], "optimizer_scalars": opt_scalars,
             "n_shards": len(state.rng_shards), "has_ema": state.ema is not None,
@@ -275,8 +294,9 @@ def load_training_state(path: str | Path):
         for i, scalars in meta["optimizer_scalars"].items():
             opt_state.setdefault(int(i), {}).update(scalars)
         n_shards = int(meta["n_shards"])
+        train_steps = meta["train_steps"] if "train_steps" in meta else meta["steps"]   # "steps": written before
         return TrainState(
-            step=int(meta["step"]), steps=int(meta["steps"]), settings=meta["settings"], config=meta["config"],
+            step=int(meta["step"]), train_steps=int(train_steps), settings=meta["settings"], config=meta["config"],
             model={k[6:]: v for k, v in t.items() if k.startswith("model/")},
             optimizer={"state": dict(sorted(opt_state.items())), "param_groups": meta["optimizer_param_groups"]},
             base_lrs=[float(x) for x in meta["base_lrs"]], rng_order=t["rng/order"],

@@ -1,12 +1,15 @@
 """Evaluating a trained model on the synthetic test split: FGD, BC, Diversity and jitter.
 
-Rows: the ground truth; the model; and two controls that a model which really listens to the
+Rows: the ground truth; the model (named by :func:`model_label`); and two controls that a model which really listens to the
 audio must beat: the null context (unconditional samples) and samples conditioned on the audio
 of a *different* window (scored against the window's own audio). Seed poses are the ground
 truth's first 4 frames, as in the authors' test script. Two oracles, rendered by the data
 generator rather than sampled, say what a perfect model would score: with the other window's
 audio (that talk's script, gestured by this window's speaker), and with the window's own audio
 but without its words (:func:`wordless_oracle`), the most that a model of audio alone can reach.
+
+A result names its model's row in ``"model_row"``; :func:`model_row` reads it, and reads the
+results written before rows named their model, whose model row is :data:`LEGACY_MODEL_ROW`.
 """
 
 from __future__ import annotations
@@ -32,7 +35,35 @@ from .metrics import (
 from .sampling import SamplingConfig
 
 __all__ = ["evaluate", "make_scorer", "results_table", "write_between_markers", "sample_split", "wordless_oracle",
-           "OTHER_ORACLE", "WORDLESS_ORACLE"]
+           "model_label", "model_row", "OTHER_ORACLE", "WORDLESS_ORACLE", "LEGACY_MODEL_ROW"]
+
+# the model's row in the results written before rows named their model (the committed results
+# of benchmarks/results/ keep it)
+LEGACY_MODEL_ROW = "DiffGesture (tiny)"
+
+
+def model_label(model) -> str:
+    """The name of ``model``'s row: ``"DiffGesture (<preset>, <recipe> recipe)"`` for a checkpoint
+    shipped with the package (``"DiffGesture (tiny, course recipe)"`` for the default one), the
+    checkpoint folder's name for any other checkpoint (``"DiffGesture (runs/my_run)"`` gives
+    ``"DiffGesture (my_run)"``), and ``"DiffGesture (<preset>)"`` for a model that was not loaded
+    from a checkpoint (its config's name; its training is not known)."""
+    from .resources import asset_path
+
+    path = getattr(model, "checkpoint_path", None)
+    if path is not None and Path(path).resolve().parent != asset_path().resolve():
+        return f"DiffGesture ({Path(path).resolve().name})"
+    recipe = ((getattr(model, "meta", None) or {}).get("info") or {}).get("recipe")
+    return f"DiffGesture ({model.cfg.name}, {recipe} recipe)" if recipe else f"DiffGesture ({model.cfg.name})"
+
+
+def model_row(result: dict) -> tuple[str, dict]:
+    """``(name, row)`` of the evaluated model in a result of :func:`evaluate`, a committed one
+    (whose model row is :data:`LEGACY_MODEL_ROW`) included."""
+    name = result.get("model_row", LEGACY_MODEL_ROW)
+    if name not in result.get("rows", {}):
+        raise KeyError(f"the result has no model row {name!r}; its rows are {list(result.get('rows', {}))}")
+    return name, result["rows"][name]
 
 
 def sample_split(model, ds: SyntheticCoSpeech, audio=None, unconditional: bool = False, batch_size: int = 256,
@@ -84,8 +115,8 @@ WORDLESS_DRAWS = 8
 def wordless_oracle(test_ds: SyntheticCoSpeech, score, seed: int = 0, draws: int = WORDLESS_DRAWS) -> dict:
     """The best a model of the audio alone can do with the windows' own audio (no sampling).
 
-    The voices do not say the words, yet 7.5 % of syllables are words ("big", "me", "up") that the
-    speaker gestures iconically. :meth:`SyntheticCoSpeech.swapped_script_poses` with ``shift=0`` and
+    The voices do not say the words, yet some syllables are words (``data.ICONIC_TOKENS``: "big",
+    "me", "up") that the speaker gestures iconically. :meth:`SyntheticCoSpeech.swapped_script_poses` with ``shift=0`` and
     ``shuffle_words`` renders each talk's own script with its words shuffled over the syllables:
     every beat, stress and pause right, the iconic gestures on random syllables. Scored ``draws``
     times (seeded from ``seed``); the row is the mean of the draws, with ``FGD_draws`` kept for their
@@ -104,6 +135,7 @@ def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: Syntheti
 
     ``sampling`` and its fields as keywords choose the sampler (default: the paper's, see
     :class:`~diffgesture_lite.sampling.SamplingConfig`); its ``seed`` also pairs clips for Diversity.
+    The model's row is named by :func:`model_label`, and the result says so in ``"model_row"``.
     """
     s = model.resolve_sampling(sampling, **overrides)
     sk = model.cfg.skeleton
@@ -111,7 +143,8 @@ def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: Syntheti
     score = make_scorer(test_ds, train_ds or SyntheticCoSpeech("train", sk), ae or load_feature_extractor(),
                         s.seed)
     rows = {"ground truth": score(test_ds.poses)}
-    runs = {"DiffGesture (tiny)": {}}
+    me = model_label(model)
+    runs = {me: {}}
     if controls:
         shift = test_ds.other_talk_shift()   # every window gets the audio of a talk half the split away
         runs["control: null context"] = {"unconditional": True}
@@ -123,7 +156,7 @@ def evaluate(model, test_ds: SyntheticCoSpeech | None = None, train_ds: Syntheti
     if controls:  # what a perfect model would score with the other window's audio (no sampling)
         rows[OTHER_ORACLE] = score(test_ds.swapped_script_poses(shift))
         rows[WORDLESS_ORACLE] = wordless_oracle(test_ds, score, s.seed)
-    return {"rows": rows, "n_clips": len(test_ds), "sampling": s.to_dict(),
+    return {"rows": rows, "model_row": me, "n_clips": len(test_ds), "sampling": s.to_dict(),
             "sampler": s.describe(model.schedule.num_steps), "torch": torch.__version__,
             "threads": torch.get_num_threads()}
 

@@ -8,7 +8,9 @@ way in for real TED data), with an explicit seed, so a run repeats on the same m
 version. The model trains where it is: move it to a GPU first (``model.to("cuda")``) and batches
 follow it.
 
-The course's recipe for the tiny model (:data:`RECIPES`) adds, beyond the paper, each switchable:
+:data:`RECIPES` is the registry of training recipes (name -> :func:`train`'s settings; the
+command line's ``--recipe`` choices), and :func:`default_recipe` the one that goes with a model
+config. The course's recipe for the tiny model adds, beyond the paper, each switchable:
 
 * ``warmup_steps`` of linear lr warm-up, then a cosine decay to ``final_lr_ratio`` x lr;
 * ``ema_decay``: an exponential moving average of the weights (and buffers) for sampling, with
@@ -26,7 +28,7 @@ into shards, seeded and averaged is in :mod:`~diffgesture_lite.distributed`.
 Adam's moments, the EMA, every generator, the epoch order and the history so far);
 :func:`~diffgesture_lite.checkpoint.save_training_state` writes it beside a checkpoint and
 ``train(..., resume=state)`` continues the run so that 500 + 500 steps equal 1000 (``stop_at``
-ends a run early without changing its lr schedule). ``amp="bf16"`` trains under bfloat16
+ends a run early without changing its lr schedule, which spans ``train_steps``). ``amp="bf16"`` trains under bfloat16
 autocast on CUDA; on a CPU it is refused.
 """
 
@@ -34,13 +36,16 @@ from __future__ import annotations
 
 import contextlib
 import math
+import numbers
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import torch
 
 from .augment import AudioAugment
-from .checks import TrainSetupError
+from .checks import Registry, SettingError, TrainSetupError, check_seed
+from .config import COURSE_RECIPE
 from .data import SyntheticCoSpeech
 from .distributed import (
     LossModule,
@@ -54,15 +59,25 @@ from .distributed import (
 )
 from .model import DiffGesture
 
-__all__ = ["train", "validation_loss", "make_optimizer", "lr_factor", "RECIPES", "TrainState", "TrainSetupError",
-           "AMP_MODES", "EMA"]
+__all__ = ["train", "validation_loss", "make_optimizer", "lr_factor", "RECIPES", "default_recipe", "TrainState",
+           "TrainSetupError", "AMP_MODES", "EMA", "RENAMED"]
 
-# training settings of the two recipes (the model-side half lives in config.COURSE_RECIPE)
-RECIPES: dict[str, dict] = {
+# the registry of training recipes: name -> train()'s settings (the course's model-side half is
+# config.COURSE_RECIPE; the paper's is ModelConfig's defaults)
+RECIPES: Registry = Registry("training recipe", {
     "paper": dict(warmup_steps=0, final_lr_ratio=1.0, ema_decay=0.0, t_per_clip=1, augment=False),
     "course": dict(warmup_steps=200, final_lr_ratio=0.05, ema_decay=0.0, t_per_clip=4, augment=True),
-}
+})
 AMP_MODES = ("bf16",)
+# old keyword of train() -> its name now, so that a renamed keyword gets a helpful error
+RENAMED = {"steps": "train_steps"}
+
+
+def default_recipe(cfg) -> str:
+    """The training recipe that goes with the ModelConfig ``cfg``: ``"course"`` when it carries
+    the course's model-side recipe (every field of config.COURSE_RECIPE, as the ``tiny`` preset
+    does), ``"paper"`` otherwise."""
+    return "course" if all(getattr(cfg, k) == v for k, v in COURSE_RECIPE.items()) else "paper"
 
 
 def make_optimizer(model: DiffGesture, lr: float = 5e-4) -> torch.optim.Adam:
@@ -70,13 +85,14 @@ def make_optimizer(model: DiffGesture, lr: float = 5e-4) -> torch.optim.Adam:
     return torch.optim.Adam(model.parameters(), lr=lr, betas=(0.5, 0.999))
 
 
-def lr_factor(step: int, steps: int, warmup_steps: int = 0, final_lr_ratio: float = 1.0) -> float:
-    """Multiplier of the base lr at ``step`` (0-based): linear warm-up, then cosine to the ratio."""
+def lr_factor(step: int, train_steps: int, warmup_steps: int = 0, final_lr_ratio: float = 1.0) -> float:
+    """Multiplier of the base lr at ``step`` (0-based) of a run of ``train_steps``: linear warm-up,
+    then cosine to the ratio."""
     if warmup_steps and step < warmup_steps:
         return (step + 1) / warmup_steps
     if final_lr_ratio == 1.0:
         return 1.0
-    span = max(1, steps - warmup_steps)
+    span = max(1, train_steps - warmup_steps)
     progress = min(1.0, (step - warmup_steps) / span)
     return final_lr_ratio + (1 - final_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
 
@@ -135,7 +151,7 @@ class TrainState:
     """
 
     step: int                            # steps done
-    steps: int                           # the run's planned steps: the length of its lr schedule
+    train_steps: int                     # the run's planned steps: the length of its lr schedule
     settings: dict                       # batch_size, lr, seed, shards, ... (must match to resume)
     config: dict                         # the model's ModelConfig.to_dict()
     model: dict                          # live weights and buffers (the EMA's are in ``ema``)
@@ -172,7 +188,7 @@ def _settings(batch_size, lr, grad_clip, seed, warmup_steps, final_lr_ratio, ema
             "train_poses_ms": float(f"{float(train_ds.poses.double().square().mean()):.6g}")}
 
 
-def _check_resume(state: TrainState, model: DiffGesture, settings: dict, steps: int) -> None:
+def _check_resume(state: TrainState, model: DiffGesture, settings: dict, train_steps: int) -> None:
     """A ValueError, before any step, if ``state`` cannot continue this run exactly."""
     if not isinstance(state, TrainState):
         raise TrainSetupError(f"resume must be a TrainState (load one with load_training_state), got {type(state).__name__}")
@@ -184,11 +200,12 @@ def _check_resume(state: TrainState, model: DiffGesture, settings: dict, steps: 
         raise TrainSetupError("resuming continues the same run, but its settings differ: "
                               + ", ".join(f"{k} {state.settings.get(k)!r} there, {settings[k]!r} here" for k in diff)
                               + hint)
-    if steps <= state.step:
-        raise TrainSetupError(f"the training state has done {state.step} steps already; steps must be larger, got {steps}")
-    if steps != state.steps and settings["final_lr_ratio"] != 1.0:
-        raise TrainSetupError(f"the run's lr schedule decays over {state.steps} steps, so it continues to step "
-                              f"{state.steps}, got steps={steps} (start a new run to train longer)")
+    if train_steps <= state.step:
+        raise TrainSetupError(f"the training state has done {state.step} steps already; train_steps must be larger, "
+                              f"got {train_steps}")
+    if train_steps != state.train_steps and settings["final_lr_ratio"] != 1.0:
+        raise TrainSetupError(f"the run's lr schedule decays over {state.train_steps} steps, so it continues to step "
+                              f"{state.train_steps}, got train_steps={train_steps} (start a new run to train longer)")
     own = model.state_dict()
     bad = sorted(set(own) ^ set(state.model)) + sorted(k for k in set(own) & set(state.model)
                                                        if own[k].shape != state.model[k].shape)
@@ -219,13 +236,13 @@ def _check_resume(state: TrainState, model: DiffGesture, settings: dict, steps: 
 
 
 def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSpeech | None = None,
-          steps: int = 1000, max_seconds: float | None = None, batch_size: int = 32, lr: float = 5e-4,
+          train_steps: int = 1000, max_seconds: float | None = None, batch_size: int = 32, lr: float = 5e-4,
           grad_clip: float = 10.0, seed: int = 0, val_every: int = 200, progress: bool = True,
           optimizer: torch.optim.Optimizer | None = None, warmup_steps: int = 0,
           final_lr_ratio: float = 1.0, ema_decay: float = 0.0, t_per_clip: int = 1,
           augment: bool | AudioAugment = False, accumulate: int = 1, stop_at: int | None = None,
-          resume: TrainState | None = None, amp: str | None = None) -> dict:
-    """Train for ``steps`` steps or ``max_seconds`` seconds, whichever ends first.
+          resume: TrainState | None = None, amp: str | None = None, **renamed) -> dict:
+    """Train for ``train_steps`` steps or ``max_seconds`` seconds, whichever ends first.
 
     The defaults are the paper's recipe; ``**RECIPES["course"]`` gives the course's. The model's
     pose statistics (mean, and the scale if ``cfg.standardize``) are set from ``train_ds``. With
@@ -237,15 +254,27 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
 
     ``batch_size`` is the global batch, cut into ``processes x accumulate`` shards (see the
     module docstring); ``stop_at`` ends the run after that step (the lr schedule still spans
-    ``steps``); ``resume`` continues a :class:`TrainState` (``steps`` then runs on to the planned
-    total; the settings must be the run's); ``amp="bf16"`` trains under bfloat16 autocast on
-    CUDA. Every check is made before the first step; only process 0 shows progress.
+    ``train_steps``); ``resume`` continues a :class:`TrainState` (``train_steps`` then runs on to
+    the planned total; the settings must be the run's); ``amp="bf16"`` trains under bfloat16
+    autocast on CUDA. ``seed`` is a generator seed in ``checks.RANGES["seed"]``. Every check is
+    made before the first step (a :class:`TrainSetupError`); only process 0 shows progress.
     """
     from tqdm.auto import tqdm
 
+    if set(renamed) == {"steps"}:   # the old name, while notebooks 06 and 08 still use it (issue 21)
+        warnings.warn("train(steps=...) is now train(train_steps=...)", FutureWarning, stacklevel=2)
+        train_steps = renamed.pop("steps")
+    if renamed:   # a keyword train() does not take, maybe one it took before
+        hints = [f"{k!r} is now {RENAMED[k]!r}" for k in sorted(renamed) if k in RENAMED]
+        raise TypeError(f"train() got unexpected keyword argument(s) {sorted(renamed)}"
+                        + (f" ({'; '.join(hints)})" if hints else ""))
     rank, world = process_group()
-    if steps < 1:
-        raise TrainSetupError(f"steps must be >= 1, got {steps}")
+    if isinstance(train_steps, bool) or not isinstance(train_steps, numbers.Integral) or train_steps < 1:
+        raise TrainSetupError(f"train_steps must be an integer >= 1, got {train_steps!r}")
+    try:   # before shard_seed or a generator sees it (numpy refuses a negative seed with a traceback)
+        seed = check_seed(seed)
+    except SettingError as e:
+        raise TrainSetupError(str(e)) from None
     if max_seconds is not None and max_seconds <= 0:
         raise TrainSetupError(f"max_seconds must be > 0, got {max_seconds}")
     if batch_size < 1 or batch_size > len(train_ds):
@@ -256,8 +285,8 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
     if batch_size % shards:
         raise TrainSetupError(f"the global batch {batch_size} must split into {world} process(es) x {accumulate} "
                               f"accumulated shard(s) = {shards} equal shards; {shards} does not divide {batch_size}")
-    if stop_at is not None and not 1 <= stop_at <= steps:
-        raise TrainSetupError(f"stop_at must be a step in 1..{steps}, got {stop_at}")
+    if stop_at is not None and not 1 <= stop_at <= train_steps:
+        raise TrainSetupError(f"stop_at must be a step in 1..{train_steps}, got {stop_at}")
     if model.cfg.pose_dim != train_ds.skeleton.pose_dim:
         raise TrainSetupError(f"model pose_dim {model.cfg.pose_dim} does not match the data's {train_ds.skeleton.pose_dim}")
     if warmup_steps < 0 or not 0 < final_lr_ratio <= 1:
@@ -277,7 +306,7 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
     if resume is not None:
         if optimizer is not None:
             raise TrainSetupError("resume restores the run's own Adam; do not pass optimizer= with it")
-        _check_resume(resume, model, settings, steps)
+        _check_resume(resume, model, settings, train_steps)
     if stop_at is not None and resume is not None and stop_at <= resume.step:
         raise TrainSetupError(f"stop_at must come after the resumed step {resume.step}, got {stop_at}")
 
@@ -316,8 +345,8 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
     autocast = (lambda: torch.autocast("cuda", dtype=torch.bfloat16)) if amp == "bf16" else contextlib.nullcontext
     model.train()
     t_start = time.perf_counter()
-    bar = tqdm(total=steps, initial=done, disable=not progress or rank != 0, desc="train", leave=True)
-    last = stop_at if stop_at is not None else steps
+    bar = tqdm(total=train_steps, initial=done, disable=not progress or rank != 0, desc="train", leave=True)
+    last = stop_at if stop_at is not None else train_steps
     step = done
     for step in range(done + 1, last + 1):
         if pos + batch_size > len(perm):  # a new epoch
@@ -348,7 +377,7 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
             average_running_stats(model, new_stats, world)
         gn = torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
         for group, base in zip(opt.param_groups, base_lrs):
-            group["lr"] = base * lr_factor(step - 1, steps, warmup_steps, final_lr_ratio)
+            group["lr"] = base * lr_factor(step - 1, train_steps, warmup_steps, final_lr_ratio)
         hist["lr"].append(opt.param_groups[0]["lr"])
         opt.step()
         if ema is not None:
@@ -370,7 +399,7 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
         hist["val_loss"].append(validation_loss(model, val_ds))
     cpu = lambda d: {k: v.detach().cpu().clone() for k, v in d.items()}  # noqa: E731
     hist["state"] = TrainState(
-        step=step, steps=steps, settings=settings, config=model.cfg.to_dict(), model=cpu(model.state_dict()),
+        step=step, train_steps=train_steps, settings=settings, config=model.cfg.to_dict(), model=cpu(model.state_dict()),
         optimizer=_cpu_optimizer_state(opt.state_dict()), base_lrs=base_lrs, rng_order=g_order.get_state(),
         rng_shards=gather_generator_states(gens, device, world), perm=perm.clone(), pos=pos,
         history={k: list(v) for k, v in hist.items()}, ema=None if ema is None else cpu(ema.shadow),

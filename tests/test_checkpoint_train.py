@@ -87,25 +87,45 @@ def test_training_reduces_loss_and_repeats(small_data):
     m = _model()
     m.set_pose_statistics(tr.mean_dir, tr.poses)  # the loss is measured in the model's (standardised) space
     before = validation_loss(m, va, n=64)
-    h = train(m, tr, va, steps=60, batch_size=16, seed=1, val_every=30, progress=False)
+    h = train(m, tr, va, train_steps=60, batch_size=16, seed=1, val_every=30, progress=False)
     assert h["val_step"] == [30, 60] and len(h["loss"]) == 60
     assert h["val_loss"][-1] < 0.8 * before
     m2 = _model()
-    h2 = train(m2, tr, va, steps=60, batch_size=16, seed=1, val_every=30, progress=False)
+    h2 = train(m2, tr, va, train_steps=60, batch_size=16, seed=1, val_every=30, progress=False)
     assert h2["loss"] == h["loss"]  # same seed, same machine: the same run
 
 
 def test_training_time_budget_and_bad_arguments(small_data):
     tr, _ = small_data
     m = _model()
-    h = train(m, tr, steps=10_000, max_seconds=1e-3, progress=False)
+    h = train(m, tr, train_steps=10_000, max_seconds=1e-3, progress=False)
     assert len(h["loss"]) < 10_000
     with pytest.raises(ValueError, match="batch_size"):
-        train(m, tr, steps=1, batch_size=10**6, progress=False)
+        train(m, tr, train_steps=1, batch_size=10**6, progress=False)
     with pytest.raises(ValueError, match="max_seconds"):
-        train(m, tr, steps=1, max_seconds=0, progress=False)
+        train(m, tr, train_steps=1, max_seconds=0, progress=False)
     with pytest.raises(ValueError, match="pose_dim"):
-        train(DiffGesture(preset("ted_expressive", hidden=64, depth=2, heads=4)), tr, steps=1, progress=False)
+        train(DiffGesture(preset("ted_expressive", hidden=64, depth=2, heads=4)), tr, train_steps=1, progress=False)
+    with pytest.warns(FutureWarning, match=r"train\(steps=...\) is now train\(train_steps=...\)"):
+        assert train(m, tr, steps=1, progress=False)["step"] == [1]       # the keyword's old name, for now
+    with pytest.raises(TypeError, match=r"unexpected keyword argument\(s\) \['batch'\]$"):
+        train(m, tr, batch=1, progress=False)
+    with pytest.raises(ValueError, match="train_steps must be an integer >= 1"):
+        train(m, tr, train_steps=0, progress=False)
+
+
+def test_the_shipped_training_info_is_read_under_its_names_now():
+    """The shipped model.json says "steps" and "steps_planned" (written before the rename); the
+    loaded meta has them as train_steps and train_steps_planned too, and the file is as shipped."""
+    from diffgesture_lite.checkpoint import train_info
+
+    on_disk = json.loads((DEFAULT_MODEL_PATH / "model.json").read_text())["info"]
+    assert "train_steps" not in on_disk                                   # the shipped format, unchanged
+    info = load_model().meta["info"]
+    assert info["train_steps"] == info["steps"] == on_disk["steps"] > 0
+    assert info["train_steps_planned"] == on_disk["steps_planned"]
+    assert train_info({"train_steps": 5, "steps": 3}) == {"train_steps": 5, "steps": 3}   # a new key wins
+    assert train_info(None) == {}
 
 
 def test_shipped_model_loads_small_and_matches_the_tiny_preset():

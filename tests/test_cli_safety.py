@@ -192,19 +192,19 @@ def test_evaluate_json_and_readme_are_written_exactly_and_whole(tmp_path, capsys
 
 def test_train_ae_writes_the_two_files_it_prints_and_checks_both(tmp_path, capsys, small_talks):
     (tmp_path / "AE.JSON").write_text("a user's notes")            # not AE.json: another file
-    assert main(["train-ae", "--out", str(tmp_path / "AE.JSON"), "--steps", "2", "--quiet"]) == 0
+    assert main(["train-ae", "--out", str(tmp_path / "AE.JSON"), "--train-steps", "2", "--quiet"]) == 0
     assert capsys.readouterr().out.strip().endswith(f"wrote {tmp_path / 'AE.safetensors'} and {tmp_path / 'AE.json'}")
     assert (tmp_path / "AE.JSON").read_text() == "a user's notes"
-    assert json.loads((tmp_path / "AE.json").read_text())["steps"] == 2
+    assert json.loads((tmp_path / "AE.json").read_text())["train_steps"] == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["AE.JSON", "AE.json", "AE.safetensors"]
     (tmp_path / "AE.safetensors").unlink()                         # the .json alone still blocks
-    refused(capsys, ["train-ae", "--out", str(tmp_path / "AE"), "--steps", "2"], "AE.json", "--overwrite",
+    refused(capsys, ["train-ae", "--out", str(tmp_path / "AE"), "--train-steps", "2"], "AE.json", "--overwrite",
             folder=tmp_path)
 
 
 def test_train_writes_its_checkpoint_files_and_nothing_else(tmp_path, capsys, small_talks):
     out = tmp_path / "CK.SAFETENSORS"                              # a folder, whatever its name says
-    assert main(["train", "--out", str(out), "--steps", "1", "--batch-size", "4", "--val-every", "1",
+    assert main(["train", "--out", str(out), "--train-steps", "1", "--batch-size", "4", "--val-every", "1",
                  "--quiet"]) == 0
     assert capsys.readouterr().out.strip().endswith(f"wrote {out}")
     assert sorted(p.name for p in out.iterdir()) == ["history.json", "model.json", "model.safetensors",
@@ -273,7 +273,7 @@ def test_train_refuses_bad_output_paths_before_training(tmp_path, capsys, no_tra
         (tmp_path / "odd", ["--overwrite"], ("model.json is a folder",)),
         (tmp_path / "a_file" / "ck", [], ("is a file",)),
     ]:
-        refused(capsys, ["train", "--out", str(out), "--steps", "1", *extra], *parts, folder=tmp_path)
+        refused(capsys, ["train", "--out", str(out), "--train-steps", "1", *extra], *parts, folder=tmp_path)
 
 
 def test_other_commands_check_their_outputs_first(tmp_path, capsys, monkeypatch, no_sampling, no_training):
@@ -341,6 +341,50 @@ def test_other_values_outside_their_ranges_are_one_line(capsys, no_training, arg
         main(argv)
     assert e.value.code == 2
     one_line_error(capsys, part)
+
+
+def test_a_negative_seed_is_one_line_on_one_process_and_under_torchrun(capsys, monkeypatch, no_training):
+    """``train --data-seed -1``, and ``--seed -1`` with more than one process (WORLD_SIZE as torchrun
+    sets it; the shards' seeds come from numpy's SeedSequence, which refuses -1 with a traceback):
+    exit status 2 and one line, before a process group is joined or any data are made."""
+    import diffgesture_lite.distributed as distributed
+
+    def joined(*args, **kwargs):
+        raise AssertionError("the process group was joined before the seed was checked")
+
+    monkeypatch.setattr(distributed, "init_distributed", joined)
+    for argv, env in ((["--data-seed", "-1"], {}), (["--seed", "-1"], {"WORLD_SIZE": "2", "LOCAL_RANK": "1"})):
+        for k, v in env.items():
+            monkeypatch.setenv(k, v)
+        with pytest.raises(SystemExit) as e:
+            main(["train", "--out", "x", *argv])
+        assert e.value.code == 2
+        one_line_error(capsys, argv[0], "seed must be an integer >= 0", "-1")
+
+
+@pytest.mark.parametrize("world, accumulate", [(1, 1), (1, 2), (2, 1)])
+def test_train_refuses_a_negative_seed_before_any_step(monkeypatch, world, accumulate):
+    """The same seed given to train() itself (a notebook, or a process under torchrun): a
+    TrainSetupError, which the command line turns into its one line, whether the run has one
+    shard or several (processes x accumulate), before any generator is seeded."""
+    monkeypatch.setattr(train, "process_group", lambda: (0, world))     # as under torchrun, no group needed
+    tr = data.SyntheticCoSpeech("train", n_talks=1)
+    with pytest.raises(train.TrainSetupError, match=r"seed must be an integer >= 0 .* got -1"):
+        train.train(DiffGesture(preset("tiny")), tr, train_steps=1, batch_size=4, accumulate=accumulate, seed=-1,
+                    progress=False)
+
+
+def test_the_old_steps_flags_still_parse_as_train_steps():
+    """``--steps`` is the old name of ``--train-steps`` (train and train-ae): the shipped model's
+    recorded command uses it, and it still parses to the same run."""
+    from diffgesture_lite.__main__ import build_parser
+
+    command = json.loads((DEFAULT_MODEL_PATH / "model.json").read_text())["info"]["command"]
+    argv = command.split()[3:]                                           # after "python -m diffgesture_lite"
+    assert "--steps" in argv and build_parser().parse_args(argv).train_steps == 18000
+    for cmd in (["train", "--out", "x"], ["train-ae"]):
+        old, new = (build_parser().parse_args([*cmd, flag, "7"]) for flag in ("--steps", "--train-steps"))
+        assert old.train_steps == new.train_steps == 7 and vars(old) == vars(new)
 
 
 def test_a_non_finite_result_is_a_bug_and_never_written(tmp_path, wav, instant_sampling):

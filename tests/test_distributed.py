@@ -15,7 +15,7 @@ from diffgesture_lite.__main__ import main
 from diffgesture_lite.distributed import shard_seed
 from diffgesture_lite.train import TrainSetupError, train
 
-ARGS = ["train", "--talks", "1", "--steps", "4", "--batch-size", "8", "--recipe", "paper", "--val-every", "1000",
+ARGS = ["train", "--talks", "1", "--train-steps", "4", "--batch-size", "8", "--recipe", "paper", "--val-every", "1000",
         "--quiet"]
 
 
@@ -59,9 +59,9 @@ def test_a_global_batch_the_processes_do_not_divide_is_refused(monkeypatch):
     monkeypatch.setattr(train_module, "process_group", lambda: (0, 2))   # as under torchrun with 2 processes
     monkeypatch.setattr(DiffGesture, "loss", lambda *a, **k: pytest.fail("a step ran"))
     with pytest.raises(TrainSetupError, match=r"2 process\(es\) x 1 .* 2 does not divide 7"):
-        train(m, tr, steps=2, batch_size=7, progress=False)
+        train(m, tr, train_steps=2, batch_size=7, progress=False)
     with pytest.raises(TrainSetupError, match=r"2 process\(es\) x 2 .* 4 does not divide 6"):
-        train(m, tr, steps=2, batch_size=6, accumulate=2, progress=False)
+        train(m, tr, train_steps=2, batch_size=6, accumulate=2, progress=False)
 
 
 def test_mixed_precision_is_refused_on_a_cpu(tmp_path, capsys, monkeypatch):
@@ -69,7 +69,7 @@ def test_mixed_precision_is_refused_on_a_cpu(tmp_path, capsys, monkeypatch):
     m = DiffGesture(preset("tiny", diffusion_steps=20))
     monkeypatch.setattr(DiffGesture, "loss", lambda *a, **k: pytest.fail("a step ran"))
     with pytest.raises(TrainSetupError, match="CUDA GPU"):
-        train(m, tr, steps=2, batch_size=4, amp="bf16", progress=False)
+        train(m, tr, train_steps=2, batch_size=4, amp="bf16", progress=False)
     assert main([*ARGS, "--amp", "bf16", "--out", str(tmp_path / "a")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "bfloat16 autocast" in err[0] and not (tmp_path / "a").exists()

@@ -175,10 +175,32 @@ def test_evaluate_has_its_controls_and_both_oracles():
     res = evaluate(model, test, train, seed=0)
     assert list(res["rows"]) == ["ground truth", "DiffGesture (tiny)", "control: null context",
                                  "control: other window's audio", OTHER_ORACLE, WORDLESS_ORACLE]
+    assert res["model_row"] == "DiffGesture (tiny)"       # a model built here: its preset's name
     rows = res["rows"]
     assert res["n_clips"] == len(test) and abs(rows["ground truth"]["FGD"]) < 1e-6
     assert len(rows[WORDLESS_ORACLE]["FGD_draws"]) == 8
     assert rows[WORDLESS_ORACLE]["FGD"] > 0 and rows[WORDLESS_ORACLE]["BC"] > rows[OTHER_ORACLE]["BC"]
+
+
+def test_the_model_row_names_the_model_evaluated(tmp_path):
+    """The shipped checkpoint's row names its preset and recipe, another checkpoint's its folder;
+    model_row reads a result's own name and the committed results' old one."""
+    import json
+    import shutil
+
+    from diffgesture_lite.checkpoint import DEFAULT_MODEL_PATH, load_model
+    from diffgesture_lite.evaluate import LEGACY_MODEL_ROW, model_label, model_row
+    from diffgesture_lite.resources import results_path
+
+    assert model_label(load_model()) == "DiffGesture (tiny, course recipe)"
+    shutil.copytree(DEFAULT_MODEL_PATH, tmp_path / "my_run")
+    assert model_label(load_model(tmp_path / "my_run")) == "DiffGesture (my_run)"
+    committed = json.loads(results_path("eval_tiny.json").read_text())
+    assert "model_row" not in committed and model_row(committed) == (LEGACY_MODEL_ROW, committed["rows"][LEGACY_MODEL_ROW])
+    new = {"rows": {"ground truth": {}, "DiffGesture (my_run)": {"FGD": 1.0}}, "model_row": "DiffGesture (my_run)"}
+    assert model_row(new) == ("DiffGesture (my_run)", {"FGD": 1.0})
+    with pytest.raises(KeyError, match="no model row 'DiffGesture \\(tiny\\)'"):
+        model_row({"rows": {"ground truth": {}}})
 
 
 def test_other_talk_shift_gives_every_window_another_talks_audio():

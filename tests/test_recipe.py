@@ -12,12 +12,23 @@ from diffgesture_lite.checkpoint import load_model, save_model
 from diffgesture_lite.config import COURSE_RECIPE, ModelConfig
 from diffgesture_lite.denoiser import TimeEmbedding, sinusoidal_features, time_embedding
 from diffgesture_lite.metrics import error_by_t
-from diffgesture_lite.train import EMA, RECIPES, lr_factor, train
+from diffgesture_lite.train import EMA, RECIPES, default_recipe, lr_factor, train
 
 
 def _model(name="tiny", **kw):
     torch.manual_seed(0)
     return DiffGesture(preset(name, **({"diffusion_steps": 50, "depth": 2} | kw)))
+
+
+def test_the_recipe_registry_and_the_default_recipe_of_a_config():
+    from diffgesture_lite.checks import Registry
+    from diffgesture_lite.config import PRESETS
+
+    assert isinstance(RECIPES, Registry) and list(RECIPES) == ["paper", "course"]
+    for name, cfg in PRESETS.items():     # the course's training loop goes with its model recipe
+        assert default_recipe(cfg) == ("course" if name == "tiny" else "paper"), name
+        assert default_recipe(cfg.replace(backbone="gru")) == default_recipe(cfg)
+    assert default_recipe(preset("tiny", standardize=False)) == "paper"      # half the course's recipe is not it
 
 
 def test_presets_keep_the_paper_recipe_and_tiny_takes_the_course_one():
@@ -155,9 +166,9 @@ def test_ema_is_the_warmed_up_moving_average():
 
 def test_training_with_ema_ends_on_the_averaged_weights(small_split):
     m = _model()
-    h = train(m, small_split, steps=3, batch_size=4, progress=False, ema_decay=0.5, seed=1)
+    h = train(m, small_split, train_steps=3, batch_size=4, progress=False, ema_decay=0.5, seed=1)
     m2 = _model()
-    train(m2, small_split, steps=3, batch_size=4, progress=False, seed=1)
+    train(m2, small_split, train_steps=3, batch_size=4, progress=False, seed=1)
     assert len(h["loss"]) == 3
     diff = max(float((a - b).abs().max()) for a, b in zip(m.parameters(), m2.parameters()))
     assert diff > 0  # the EMA weights are not the live ones
@@ -165,7 +176,7 @@ def test_training_with_ema_ends_on_the_averaged_weights(small_split):
 
 def test_course_recipe_trains_and_round_trips(tmp_path, small_split):
     m = _model()
-    h = train(m, small_split, steps=4, batch_size=4, progress=False, seed=0, **RECIPES["course"])
+    h = train(m, small_split, train_steps=4, batch_size=4, progress=False, seed=0, **RECIPES["course"])
     assert all(math.isfinite(v) for v in h["loss"])
     assert h["lr"][0] < h["lr"][-1] <= 5e-4 * 4 / RECIPES["course"]["warmup_steps"] + 1e-12  # warming up
     ck = save_model(m, tmp_path / "ck")

@@ -18,7 +18,7 @@ from diffgesture_lite.train import RECIPES, TrainSetupError, train
 # two noise levels per clip and audio augmentation: every stream a continuation must carry on
 RUN = dict(batch_size=8, val_every=4, progress=False,
            **(RECIPES["course"] | dict(warmup_steps=3, final_lr_ratio=0.05, ema_decay=0.9, t_per_clip=2)))
-CLI = ["train", "--talks", "1", "--steps", "6", "--batch-size", "8", "--val-every", "1000", "--quiet"]
+CLI = ["train", "--talks", "1", "--train-steps", "6", "--batch-size", "8", "--val-every", "1000", "--quiet"]
 
 
 @pytest.fixture(scope="module")
@@ -38,13 +38,13 @@ def _digest(folder):
 def test_six_plus_six_steps_equal_twelve(tmp_path, data):
     tr, va = data
     whole = _fresh()
-    h12 = train(whole, tr, va, steps=12, **RUN)
-    first = train(_fresh(), tr, va, steps=12, stop_at=6, **RUN)
+    h12 = train(whole, tr, va, train_steps=12, **RUN)
+    first = train(_fresh(), tr, va, train_steps=12, stop_at=6, **RUN)
     assert first["step"] == list(range(1, 7)) and first["state"].step == 6
     save_training_state(first["state"], tmp_path / "ck")
     state = load_training_state(tmp_path / "ck")   # through the files: no pickles
     resumed = _fresh()
-    h = train(resumed, tr, va, steps=12, resume=state, **RUN)
+    h = train(resumed, tr, va, train_steps=12, resume=state, **RUN)
     assert h["step"] == h12["step"] == list(range(1, 13))
     for k in ("loss", "lr", "grad_norm"):
         torch.testing.assert_close(torch.tensor(h[k]), torch.tensor(h12[k]), rtol=1e-6, atol=0, msg=k)
@@ -64,34 +64,34 @@ def test_six_plus_six_steps_equal_twelve(tmp_path, data):
 
 def test_resume_refuses_what_cannot_continue_the_run(tmp_path, data):
     tr, va = data
-    first = train(_fresh(), tr, va, steps=12, stop_at=6, **RUN)
+    first = train(_fresh(), tr, va, train_steps=12, stop_at=6, **RUN)
     state = first["state"]
     cases = [
         (dict(model=DiffGesture(preset("tiny", diffusion_steps=50, hidden=32))), "another model config: hidden 64"),
         (dict(batch_size=4), "batch_size 8 there, 4 here"),
         (dict(accumulate=2), "shards 1 there, 2 here"),
-        (dict(steps=20), "decays over 12 steps"),
-        (dict(steps=6), "done 6 steps already"),
+        (dict(train_steps=20), "decays over 12 steps"),
+        (dict(train_steps=6), "done 6 steps already"),
         (dict(train_ds=SyntheticCoSpeech("train", n_talks=2, seed=1)), "train_poses_ms"),
     ]
     for change, match in cases:
-        kw = dict(model=_fresh(), train_ds=tr, steps=12) | change
+        kw = dict(model=_fresh(), train_ds=tr, train_steps=12) | change
         with pytest.raises(TrainSetupError, match=match):
             train(kw.pop("model"), kw.pop("train_ds"), va, resume=state, **(RUN | kw))
     broken = dict(state.optimizer["state"])
     broken[0] = dict(broken[0], exp_avg=torch.zeros(3))
     with pytest.raises(TrainSetupError, match="exp_avg of parameter 0"):
-        train(_fresh(), tr, va, steps=12, resume=type(state)(**(vars(state) | {
+        train(_fresh(), tr, va, train_steps=12, resume=type(state)(**(vars(state) | {
             "optimizer": {"state": broken, "param_groups": state.optimizer["param_groups"]}})), **RUN)
     # a paper-recipe run (constant lr) may be extended past its planned steps
     paper = dict(batch_size=8, progress=False)
-    p6 = train(_fresh(), tr, steps=6, **paper)
-    assert train(_fresh(), tr, steps=9, resume=p6["state"], **paper)["step"][-1] == 9
+    p6 = train(_fresh(), tr, train_steps=6, **paper)
+    assert train(_fresh(), tr, train_steps=9, resume=p6["state"], **paper)["step"][-1] == 9
 
 
 def test_truncated_or_tampered_state_files(tmp_path, data):
     tr, _ = data
-    save_training_state(train(_fresh(), tr, steps=2, batch_size=8, progress=False)["state"], tmp_path / "ck")
+    save_training_state(train(_fresh(), tr, train_steps=2, batch_size=8, progress=False)["state"], tmp_path / "ck")
     with pytest.raises(CheckpointError, match="already holds a training state"):
         save_training_state(load_training_state(tmp_path / "ck"), tmp_path / "ck")
     meta = json.loads((tmp_path / "ck" / "train_state.json").read_text())
@@ -112,12 +112,26 @@ def test_truncated_or_tampered_state_files(tmp_path, data):
         load_training_state(tmp_path)
 
 
+def test_a_state_file_written_before_train_steps_had_its_name_still_loads(tmp_path, data):
+    tr, _ = data
+    state = train(_fresh(), tr, train_steps=3, stop_at=2, batch_size=8, progress=False)["state"]
+    save_training_state(state, tmp_path / "ck")
+    meta_file = tmp_path / "ck" / "train_state.json"
+    meta = json.loads(meta_file.read_text())
+    assert meta["train_steps"] == 3 and "steps" not in meta
+    meta["steps"] = meta.pop("train_steps")                    # as the file was written before
+    meta_file.write_text(json.dumps(meta))
+    old = load_training_state(tmp_path / "ck")
+    assert old.train_steps == 3 and old.step == 2
+    assert train(_fresh(), tr, train_steps=3, batch_size=8, progress=False, resume=old)["step"][-1] == 3
+
+
 def test_resume_on_the_command_line(tmp_path, capsys, monkeypatch):
     a, b, c = (tmp_path / n for n in "abc")
     assert main([*CLI, "--stop-at", "3", "--out", str(a)]) == 0
     before = _digest(a)
     assert json.loads((a / "train_state.json").read_text())["step"] == 3
-    assert main([*CLI, "--resume", str(a), "--out", str(b)]) == 0         # --steps: the run's own 6
+    assert main([*CLI, "--resume", str(a), "--out", str(b)]) == 0         # --train-steps: the run's own 6
     assert main([*CLI, "--out", str(c)]) == 0
     wb, wc = load_file(str(b / "model.safetensors")), load_file(str(c / "model.safetensors"))
     for k in wc:
