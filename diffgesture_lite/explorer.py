@@ -31,8 +31,12 @@ The answer goes into the output area by setting the ``Output`` widget's ``output
 (:meth:`Explorer.show`), not by ``display()`` inside ``with out:``: a notebook run by nbclient
 (nbmake, the course site, Voila) mirrors every output captured that way back to the kernel on the
 channel where it waits for the cell's reply, and such a message sent as the reply arrives can
-leave the wait to run out its whole timeout (jupyter/nbclient#312: cells of notebook 07 took
-120 s instead of 4).
+leave the wait to run out its whole timeout (jupyter/nbclient#312).
+
+The choices of the strategy, ramp and sampler controls are their registries
+(:data:`~diffgesture_lite.stabilizer.STRATEGIES`, :data:`~diffgesture_lite.stabilizer.RAMPS`,
+:data:`~diffgesture_lite.sampling.SAMPLERS`), and a control is enabled when the chosen strategy
+or sampler uses its setting (the strategy class's ``uses``).
 """
 
 from __future__ import annotations
@@ -355,8 +359,8 @@ class Explorer:
         slider = dict(continuous_update=False, style=style, layout=lay)
         box = dict(indent=False, style={"description_width": "initial"}, layout=lay)   # whole labels, no cut
         c = {
-            "strategy": W.Dropdown(options=list(STRATEGIES), value=s["strategy"], description="noise", style=style,
-                                   layout=lay),
+            "strategy": W.Dropdown(options=list(STRATEGIES), value=s["strategy"], description="strategy",
+                                   style=style, layout=lay),
             "ramp": W.Dropdown(options=sorted(RAMPS), value=s["ramp"], description="ramp",
                                style=style, layout=lay),
             "t0": W.IntSlider(value=s["t0"], min=0, max=T, description="t0", **slider),
@@ -379,9 +383,9 @@ class Explorer:
         }
 
         def enable(_=None):
-            strat, ddim = c["strategy"].value, c["sampler"].value == "ddim"
-            c["ramp"].disabled = strat != "smooth"
-            c["t0"].disabled = strat in ("naive", "constant")
+            uses, ddim = STRATEGIES[c["strategy"].value].uses, c["sampler"].value == "ddim"
+            c["ramp"].disabled = "ramp" not in uses
+            c["t0"].disabled = "t0" not in uses
             c["ddim_steps"].disabled = c["eta"].disabled = not ddim
             c["dpmpp_steps"].disabled = c["sampler"].value != "dpmpp"
             c["window"].disabled = c["source"].value != "test"

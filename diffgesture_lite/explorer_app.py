@@ -47,9 +47,9 @@ __all__ = ["APP_NOTEBOOK", "APP_SETTINGS", "MAX_UPLOAD_BYTES", "POOL_SIZE", "App
 
 APP_NOTEBOOK = package_path("explorer_app.ipynb")
 # the app's starting settings (the rest are the package's defaults): DPM-Solver++ with its 20
-# steps, which benchmarks/dpmpp.py measured on the shipped model within its target (FGD and jerk
-# within 10 % of DDPM-500's over the test split) with 25x fewer network calls; DDIM-50 with eta = 1
-# for when a visitor picks DDIM (it draws noise through the strategy at 49 of its steps)
+# steps, a network call each where DDPM makes T (benchmarks/dpmpp.py measures it on the shipped
+# model against DDPM-500 and its target; benchmarks/results/dpmpp.json); DDIM-50 with eta = 1 for
+# when a visitor picks DDIM (it draws noise through the strategy at all its steps but the last)
 APP_SETTINGS = dict(sampler="dpmpp", dpmpp_steps=20, ddim_steps=50, eta=1.0, animate=True)
 MAX_UPLOAD_BYTES = 16 * 2 ** 20          # 16 MiB: 30 s of 48 kHz stereo 24-bit WAV is 8.6 MB
 WEBSOCKET_MAX_BYTES = 4 * MAX_UPLOAD_BYTES

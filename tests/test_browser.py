@@ -230,7 +230,7 @@ def test_app_starts_with_dpmpp_and_t0_sampler_and_strategy_change_the_answer(app
                         "sampler ddim")
     assert s2.metrics["generated"] != s1.metrics["generated"]              # another clip ...
     assert s2.metrics["ground_truth"] == s0.metrics["ground_truth"]        # ... of the same window
-    s3, t3 = app.change(lambda: app.select("noise", "naive"), lambda s: "Naive(num_steps=500)" in s.text,
+    s3, t3 = app.change(lambda: app.select("strategy", "naive"), lambda s: "Naive(num_steps=500)" in s.text,
                         "strategy naive")
     assert s3.metrics["generated"] != s2.metrics["generated"]
     assert s3.figures[-1] != s2.figures[-1]                                # flat: no shared noise

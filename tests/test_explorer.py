@@ -293,6 +293,15 @@ def test_widget_builds_and_follows_the_controls(tiny50, test_split, mean_change)
     ex = w.explorer
     assert isinstance(w, W.Widget) and ex.last_error is None
     assert ex.result is not None and ex.result["settings"]["strategy"] == "smooth"   # built = ran once
+    # the strategy control says "strategy" and offers the registry; ramp and t0 are enabled for the
+    # strategies that use them
+    strategy = ex.controls["strategy"]
+    assert strategy.description == "strategy" and list(strategy.options) == list(STRATEGIES)
+    enabled = {"naive": (False, False), "constant": (False, False), "thresholding": (False, True),
+               "smooth": (True, True)}                  # (ramp, t0)
+    for name in reversed(list(enabled)):
+        strategy.value = name
+        assert (not ex.controls["ramp"].disabled, not ex.controls["t0"].disabled) == enabled[name], name
     ex.controls["strategy"].value = "naive"             # as a user would: interactive's observer runs
     ex.check()
     assert ex.result["settings"]["strategy"] == "naive" and ex.controls["ramp"].disabled
