@@ -6,16 +6,14 @@ data, once per seed, then is evaluated like the shipped model: on the synthetic 
 DDPM-500, smooth sampling (the authors' quadratic schedule, t0 = 25) and guidance 1.15. Results
 go to ``benchmarks/results/ablations.json`` (committed, read by
 notebook 08): per setting the mean over seeds, its standard error
-and every seed's run. A seed already there with the same budget is not repeated (the script can
-be resumed).
+and every seed's run. A seed already there with the same budget is not repeated (the run can
+be resumed: the results are saved after every run).
 
-    python -m benchmarks.ablations [--steps 1500] [--seeds 0 1] [--only 100 010 gru ...]
+    python -m benchmarks ablations [--steps 1500] [--seeds 0 1] [--only 100 010 gru ...]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from pathlib import Path
 
@@ -31,8 +29,8 @@ from diffgesture_lite.sampling import SamplingConfig
 from diffgesture_lite.train import RECIPES, train
 
 __all__ = ["summarise", "seed_values", "seed_margin", "TRAIN_TALKS", "METRICS", "CONTEXTS", "TABLE3_BACKBONES", "PAPER_TABLE2", "PAPER_TABLE3",
-           "RESULTS", "run_name", "config_for", "run_one", "runs", "load_results", "main", "EVAL_SAMPLING",
-           "sampler_name"]
+           "RESULTS", "run_name", "config_for", "run_one", "runs", "load_results", "add_arguments", "run",
+           "EVAL_SAMPLING", "sampler_name"]
 
 RESULTS = Path(__file__).resolve().parent / "results" / "ablations.json"
 EVAL_SAMPLING = SamplingConfig()   # the defaults: how the shipped model is evaluated
@@ -120,50 +118,62 @@ def runs(only=None) -> list[tuple[str, str]]:
     todo = [(c, "transformer") for c in CONTEXTS] + [("100", b) for b in TABLE3_BACKBONES]
     if only:
         todo = [(c, b) for c, b in todo if c in only or b in only or run_name(c, b) in only]
+        if not todo:
+            raise ValueError(f"--only {' '.join(only)} names no run; give contexts {list(CONTEXTS)}, backbones "
+                             f"{list(TABLE3_BACKBONES)} or run names such as {run_name('100', 'transformer')!r}")
     return todo
 
 
 def load_results(path: str | Path | None = None) -> dict:
     """The committed ablation results, keyed by run name (e.g. ``"transformer-100"``)."""
-    return read_results(RESULTS if path is None else path, "python -m benchmarks.ablations")
+    return read_results(RESULTS if path is None else path, "python -m benchmarks ablations")
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=1500)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+def add_arguments(p) -> None:
+    p.add_argument("--steps", type=int, default=1500, help="training steps of every run (default 1500)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="seeds, one run each (default 0 1)")
     p.add_argument("--only", nargs="*", default=None, help="contexts (e.g. 010), backbones, or run names")
-    p.add_argument("--out", type=Path, default=RESULTS)
-    args = p.parse_args(argv)
+
+
+def _same_budget(entry: dict, steps: int) -> list[dict]:
+    return [r for r in entry.get("runs", []) if (r["steps"], r["sampler"]) == (steps, sampler_name())]
+
+
+def run(opts) -> dict:
+    """Train and evaluate every setting of ``--only`` (default: both tables) for each seed not in
+    the results yet; the results are saved after every run (``opts.save``)."""
+    if opts.model:
+        raise ValueError("ablations trains its own models; --model does not apply")
+    steps, seeds = opts.extra["steps"], opts.extra["seeds"]
+    todo = runs(opts.extra["only"])
     data = {"train": SyntheticCoSpeech("train", n_talks=TRAIN_TALKS), "train48": SyntheticCoSpeech("train"),
             "val": SyntheticCoSpeech("val"), "test": SyntheticCoSpeech("test")}
-    ae = load_feature_extractor()
-    for seed in args.seeds:
-        for context, backbone in runs(args.only):
+    ae = load_feature_extractor(opts.ae)
+    results = opts.previous()
+    for seed in seeds:
+        for context, backbone in todo:
             name = run_name(context, backbone)
-            results = json.loads(args.out.read_text()) if args.out.exists() else {}
-            entry = results.get(name, {})
-            seed_runs = [r for r in entry.get("runs", []) if (r["steps"], r["sampler"]) == (args.steps, sampler_name())]
-            if any(r["seed"] == seed for r in seed_runs):
+            results = {**results, **opts.previous()}   # another process may run other settings into the file
+            if any(r["seed"] == seed for r in _same_budget(results.get(name, {}), steps)):
                 print(f"{name} seed {seed}: done already")
                 continue
             t = time.perf_counter()
-            r = run_one(context, backbone, args.steps, seed, data, ae)
+            r = run_one(context, backbone, steps, seed, data, ae)
             m = r["metrics"]
             print(f"{name} seed {seed}: FGD {m['FGD']:.3f} BC {m['BC']:.3f} Div {m['Diversity']:.2f} "
                   f"jerk {m['jerk']:.1f} ({time.perf_counter() - t:.0f} s)", flush=True)
-            results = json.loads(args.out.read_text()) if args.out.exists() else {}  # another process may write too
-            entry = results.get(name, {})
-            seed_runs = [x for x in entry.get("runs", []) if (x["steps"], x["sampler"]) == (args.steps, sampler_name())
-                         and x["seed"] != seed] + [r]
-            seed_runs.sort(key=lambda x: x["seed"])
-            results[name] = {"context": context, "backbone": backbone, "steps": args.steps, "sampler": sampler_name(),
+            results = {**results, **opts.previous()}   # read again before saving
+            seed_runs = sorted([x for x in _same_budget(results.get(name, {}), steps) if x["seed"] != seed] + [r],
+                               key=lambda x: x["seed"])
+            results[name] = {"context": context, "backbone": backbone, "steps": steps, "sampler": sampler_name(),
                              "seeds": [x["seed"] for x in seed_runs], "n_parameters": r["n_parameters"],
                              "ground_truth": r["ground_truth"], **summarise(seed_runs), "runs": seed_runs}
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(results, indent=2))
-    return json.loads(args.out.read_text())
+            opts.save(results)
+    return results
 
 
-if __name__ == "__main__":
-    main()
+if __name__ == "__main__":           # the same as python -m benchmarks ablations ...
+    import sys
+
+    from .__main__ import main
+    sys.exit(main(["ablations", *sys.argv[1:]]))

@@ -25,15 +25,12 @@ Sampler: DDIM-50 (eta 0), which matches DDPM-500 within a few percent for the sh
 the targets table), so that the check takes minutes. Results go to
 ``benchmarks/results/audio_robustness.json``.
 
-    python -m benchmarks.audio_robustness [--model DIR] [--test-talks 10]
+    python -m benchmarks audio_robustness [--model DIR] [--test-talks 10]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -100,15 +97,14 @@ CHANGES = {
 }
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped model)")
+def add_arguments(p) -> None:
     p.add_argument("--test-talks", type=int, default=10, help="test talks (21 windows each; default: all 10)")
-    p.add_argument("--out", type=Path, default=RESULTS)
-    args = p.parse_args(argv)
-    model = load_model(args.model) if args.model else load_model()
-    test = SyntheticCoSpeech("test", n_talks=args.test_talks)
-    score = make_scorer(test, SyntheticCoSpeech("train"), load_feature_extractor())
+
+
+def run(opts) -> dict:
+    model = load_model(opts.model)
+    test = SyntheticCoSpeech("test", n_talks=opts.extra["test_talks"])
+    score = make_scorer(test, SyntheticCoSpeech("train"), load_feature_extractor(opts.ae))
     other = torch.roll(test.audio, test.other_talk_shift(), 0)
     rows, t0 = {}, time.perf_counter()
     for name, change in CHANGES.items():
@@ -117,12 +113,13 @@ def main(argv=None) -> dict:
         rows[name] = {"own": own, "other": oth, "bc_margin": own["BC"] - oth["BC"]}
         print(f"{name:26s} BC own {own['BC']:.3f} other {oth['BC']:.3f} margin {own['BC'] - oth['BC']:+.3f}   "
               f"FGD own {own['FGD']:.2f} other {oth['FGD']:.2f}", flush=True)
-    out = {"rows": rows, "test_windows": len(test), "sampling": SAMPLING.to_dict(), "model": args.model or "shipped", "seconds": round(time.perf_counter() - t0, 1),
-           "torch": torch.__version__, "threads": torch.get_num_threads()}
-    args.out.write_text(json.dumps(out, indent=1))
-    print(f"-> {args.out}")
-    return out
+    return {"rows": rows, "test_windows": len(test), "sampling": SAMPLING.to_dict(), "model": opts.model or "shipped",
+            "seconds": round(time.perf_counter() - t0, 1), "torch": torch.__version__,
+            "threads": torch.get_num_threads()}
 
 
-if __name__ == "__main__":
-    main()
+if __name__ == "__main__":           # the same as python -m benchmarks audio_robustness ...
+    import sys
+
+    from .__main__ import main
+    sys.exit(main(["audio_robustness", *sys.argv[1:]]))

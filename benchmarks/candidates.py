@@ -4,25 +4,24 @@ Each candidate is a checkpoint folder trained by ``python -m diffgesture_lite tr
 with the default sampler by
 
     python -m diffgesture_lite evaluate --model DIR --out EVAL.json
-    python -m benchmarks.ood_speech --model DIR --out OOD.json
-    python -m benchmarks.ood_speech --model DIR --material paced --out PACED.json
+    python -m benchmarks ood_speech --model DIR --out OOD.json
+    python -m benchmarks ood_speech --model DIR --material paced --out PACED.json
 
-This script gathers the four files of each candidate (its ``model.json``, EVAL, OOD and PACED) into
-``benchmarks/results/shipped_candidates.json``, with the targets' measures computed from
+This benchmark gathers the four files of each candidate (its ``model.json``, EVAL, OOD and PACED)
+into ``benchmarks/results/shipped_candidates.json``, with the targets' measures computed from
 them, so that the README's comparison of candidates comes from one file:
 
-    python -m benchmarks.candidates --add NAME DIR EVAL.json OOD.json PACED.json [--add ...] [--readme README.md]
+    python -m benchmarks candidates --add NAME DIR EVAL.json OOD.json PACED.json [--add ...]
 
 The checkpoints themselves stay out of the repository (only the chosen one is shipped).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
-from diffgesture_lite.evaluate import write_between_markers
+from diffgesture_lite.resources import read_results
 
 from .runner import RESULTS as RESULTS_DIR
 
@@ -41,8 +40,8 @@ def entry(model_dir: str | Path, eval_json: str | Path, ood_json: str | Path, pa
     me, other, gt = rows["DiffGesture (tiny)"], rows["control: other window's audio"], rows["ground truth"]
     return {"train_command": info["command"], "train_seconds": info["seconds"], "final_val_loss": info["final_val_loss"],
             "evaluate_command": f"python -m diffgesture_lite evaluate --model {model_dir} --out {eval_json}",
-            "ood_command": f"python -m benchmarks.ood_speech --model {model_dir} --out {ood_json}",
-            "paced_command": f"python -m benchmarks.ood_speech --model {model_dir} --material paced --out {paced_json}",
+            "ood_command": f"python -m benchmarks ood_speech --model {model_dir} --out {ood_json}",
+            "paced_command": f"python -m benchmarks ood_speech --model {model_dir} --material paced --out {paced_json}",
             "rows": rows, "fgd_ratio_own_other": me["FGD"] / other["FGD"], "bc_margin": me["BC"] - other["BC"],
             "jerk_ratio": me["jerk"] / gt["jerk"], "ood_margin": ood["margin"], "ood_margin_se": ood["margin_se"],
             "ood_clips_positive": ood["clips_with_positive_margin"], "ood_clips": ood["n_clips"],
@@ -61,27 +60,40 @@ def table(results: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def readme_table() -> str:
+    """The README's table (``<!-- candidates -->``), from the committed file."""
+    return table(read_results(RESULTS, "python -m benchmarks candidates --add ..."))
+
+
+README_BLOCKS = {"candidates": readme_table}
+
+
+def add_arguments(p) -> None:
     p.add_argument("--add", nargs=5, action="append", default=[], metavar=("NAME", "DIR", "EVAL", "OOD", "PACED"),
                    help="a candidate: its name, checkpoint folder, evaluate JSON and ood_speech JSONs (dense, paced)")
-    p.add_argument("--out", type=Path, default=RESULTS)
-    p.add_argument("--readme", default=None, help="README to update between <!-- candidates --> markers")
-    args = p.parse_args(argv)
-    if args.add:
-        res = {"note": "the candidates for the shipped model, each evaluated with the default sampler (DDPM-500, "
-                       "smooth t0 25, guidance 1.15); made by python -m benchmarks.candidates from the commands "
-                       "recorded per entry (the checkpoints are not shipped)",
-               "candidates": {name: entry(d, e, o, pc) for name, d, e, o, pc in args.add}}
-        args.out.write_text(json.dumps(res, indent=1))
-    else:
-        res = json.loads(args.out.read_text())
-    text = table(res)
-    print(text)
-    if args.readme:
-        write_between_markers(args.readme, "candidates", text)
-    return res
 
 
-if __name__ == "__main__":
-    main()
+def results_name(opts) -> str:
+    return RESULTS.name
+
+
+def run(opts) -> dict:
+    """The candidates of ``--add``, each entry computed from its files (they replace the file's)."""
+    if not opts.extra["add"]:
+        raise ValueError("nothing to gather: give every candidate with --add NAME DIR EVAL OOD PACED "
+                         "(python -m benchmarks --render candidates rewrites the README's table from the file)")
+    return {"note": "the candidates for the shipped model, each evaluated with the default sampler (DDPM-500, "
+                    "smooth t0 25, guidance 1.15); made by python -m benchmarks candidates from the commands "
+                    "recorded per entry (the checkpoints are not shipped)",
+            "candidates": {name: entry(d, e, o, pc) for name, d, e, o, pc in opts.extra["add"]}}
+
+
+def summary(res: dict) -> str:
+    return table(res)
+
+
+if __name__ == "__main__":           # the same as python -m benchmarks candidates ...
+    import sys
+
+    from .__main__ import main
+    sys.exit(main(["candidates", *sys.argv[1:]]))

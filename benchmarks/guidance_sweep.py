@@ -6,21 +6,17 @@ conditional model alone, 1.15: the authors' value) and two sampler seeds, so tha
 between seeds shows how much of a difference is noise. Every run of one seed starts from the same
 x_T. Notebook 04 reads ``benchmarks/results/guidance_sweep.json``.
 
-    python -m benchmarks.guidance_sweep [--model DIR] [--test-talks 10] [--seeds 0 1] [--guidance 0 1 1.15 ...]
-    python -m benchmarks.guidance_sweep --table --readme README.md    # the README's table, from the results
+    python -m benchmarks guidance_sweep [--model DIR] [--test-talks 10] [--seeds 0 1] [--guidance 0 1 1.15 ...]
+    python -m benchmarks --render guidance_sweep      # the README's table, from the results
 
-43 minutes with one thread on a 2-core machine shared with four other jobs (s = 0 and s = 1 run
-one forward per step, the others two); less on a free core.
-The file is rewritten after every run (``"complete": false`` until the last), so a stopped run
-leaves what it finished.
+s = 0 and s = 1 run one forward per step, the others two (the JSON records the wall time).
+The file is saved after every guidance scale (``"complete": false`` until the last), so a stopped
+run leaves what it finished.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
-from pathlib import Path
 
 import torch
 
@@ -28,6 +24,7 @@ from diffgesture_lite.checkpoint import load_model
 from diffgesture_lite.data import SyntheticCoSpeech
 from diffgesture_lite.evaluate import make_scorer, sample_split
 from diffgesture_lite.metrics import load_feature_extractor
+from diffgesture_lite.resources import read_results
 
 from .runner import RESULTS as RESULTS_DIR
 
@@ -57,41 +54,37 @@ def table(results: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped model)")
+def readme_table() -> str:
+    """The README's table (``<!-- guidance -->``), from the committed results."""
+    return table(read_results(RESULTS, "python -m benchmarks guidance_sweep"))
+
+
+README_BLOCKS = {"guidance": readme_table}
+
+
+def add_arguments(p) -> None:
     p.add_argument("--test-talks", type=int, default=10, help="test talks (21 windows each; default: all 10)")
     p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     p.add_argument("--guidance", type=float, nargs="+", default=list(GUIDANCE))
-    p.add_argument("--out", type=Path, default=RESULTS)
-    p.add_argument("--table", action="store_true", help="only print the table of the results (no sampling)")
-    p.add_argument("--readme", default=None, help="README to update between <!-- guidance --> markers")
-    args = p.parse_args(argv)
-    if args.table:
-        if not args.out.is_file():
-            p.error(f"no results at {args.out}: run python -m benchmarks.guidance_sweep first")
-        results = json.loads(args.out.read_text())
-        print(table(results))
-        if args.readme:
-            from diffgesture_lite.evaluate import write_between_markers
-            write_between_markers(args.readme, "guidance", table(results))
-        return results
-    if any(s < 0 for s in args.guidance):
-        p.error("guidance scales must be >= 0")
-    model = load_model(args.model)
+
+
+def run(opts) -> dict:
+    guidance, seeds = opts.extra["guidance"], opts.extra["seeds"]
+    if any(s < 0 for s in guidance):
+        raise ValueError(f"guidance scales must be >= 0, got {guidance}")
+    model = load_model(opts.model)
     sk = model.cfg.skeleton
-    test = SyntheticCoSpeech("test", sk, n_talks=args.test_talks)
-    score = make_scorer(test, SyntheticCoSpeech("train", sk), load_feature_extractor(), seed=0)
-    out = {"ground truth": score(test.poses), "runs": {}, "summary": {}, "guidance": args.guidance,
-           "seeds": args.seeds, "clips": len(test), "sampler": "ddpm-500, smooth t0=25 (quadratic)",
-           "model": str(args.model or "shipped"), "model_info": model.meta.get("info", {}),
+    test = SyntheticCoSpeech("test", sk, n_talks=opts.extra["test_talks"])
+    score = make_scorer(test, SyntheticCoSpeech("train", sk), load_feature_extractor(opts.ae), seed=0)
+    out = {"ground truth": score(test.poses), "runs": {}, "summary": {}, "guidance": guidance,
+           "seeds": seeds, "clips": len(test), "sampler": "ddpm-500, smooth t0=25 (quadratic)",
+           "model": str(opts.model or "shipped"), "model_info": model.meta.get("info", {}),
            "torch": torch.__version__, "threads": torch.get_num_threads(), "complete": False}
     t_all = time.perf_counter()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    for s in args.guidance:
+    for s in guidance:
         key = f"{s:g}"
         out["runs"][key] = {}
-        for seed in args.seeds:
+        for seed in seeds:
             t = time.perf_counter()
             poses = sample_split(model, test, seed=seed, sampler="ddpm", guidance=s)
             row = score(poses, time.perf_counter() - t)
@@ -100,11 +93,17 @@ def main(argv=None) -> dict:
                   f"acc {row['acceleration']:.2f} jerk {row['jerk']:.1f} ({row['seconds']:.0f} s)", flush=True)
         out["summary"][key] = summarise(out["runs"][key])
         out["seconds"] = round(time.perf_counter() - t_all, 1)
-        args.out.write_text(json.dumps(out, indent=2))
+        opts.save(out)
     out["complete"] = True
-    args.out.write_text(json.dumps(out, indent=2))
     return out
 
 
-if __name__ == "__main__":
-    main()
+def summary(results: dict) -> str:
+    return table(results)
+
+
+if __name__ == "__main__":           # the same as python -m benchmarks guidance_sweep ...
+    import sys
+
+    from .__main__ import main
+    sys.exit(main(["guidance_sweep", *sys.argv[1:]]))

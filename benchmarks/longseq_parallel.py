@@ -19,18 +19,18 @@ mean joint speed (larger gestures have larger jerk):
 The talk is ``make_talk(0, "test", seconds=60)`` (synthetic audio). Writes
 ``benchmarks/results/longseq_parallel.json``.
 
-    OMP_NUM_THREADS=1 python -m benchmarks.longseq_parallel [--repeats 3] [--seconds 60] [--quick]
+    OMP_NUM_THREADS=1 python -m benchmarks longseq_parallel [--repeats 3] [--seconds 60] [--quick]
+
+``--quick``: a 10 s talk, 1 repeat, DDIM-50 only (to ``results/quick/``).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -104,14 +104,13 @@ def run_one(model, audio, sampling: SamplingConfig, repeats: int, seams: bool) -
     return out
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_arguments(p) -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--seconds", type=float, default=60.0, help="length of the talk (default 60)")
-    p.add_argument("--quick", action="store_true", help="a 10 s talk, 1 repeat, DDIM-50 only; JSON not written")
-    p.add_argument("--out", type=Path, default=RESULTS)
-    args = p.parse_args(argv)
-    seconds, repeats = (10.0, 1) if args.quick else (args.seconds, args.repeats)
+
+
+def run(opts) -> dict:
+    seconds, repeats = opts.pick((opts.extra["seconds"], opts.extra["repeats"]), (10.0, 1))
     talk = make_talk(0, "test", "ted_gesture", seconds=seconds)
     audio = talk.audio[: int(seconds * SR)]
     T = int(seconds * 15)
@@ -120,7 +119,7 @@ def main(argv=None) -> dict:
            "ground_truth_seam_ratio": seam_jerk(talk.dirs[:T])["ratio"], "runs": {}}
     t_all = time.perf_counter()
     for name, sampler, what in RUNS:
-        if args.quick and sampler != "ddim-50":
+        if opts.quick and sampler != "ddim-50":
             continue
         model = _model(name)
         print(f"{name} {sampler} ({what})", flush=True)
@@ -132,14 +131,17 @@ def main(argv=None) -> dict:
         "load_average_1min_before_after": [round(load[0], 2), round(os.getloadavg()[0], 2)],
         "window_batch": PARALLEL_WINDOW_BATCH, "repeats": repeats,
         "seconds": round(time.perf_counter() - t_all, 1)}
-    print(json.dumps({k: {"speedup": v["speedup"]["median"], "seam_ratio": {m: round(s["mean"], 3) for m, s in
-                                                                           v.get("seam_ratio", {}).items()}}
-                      for k, v in res["runs"].items()}, indent=1))
-    if not args.quick:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(res, indent=2))
     return res
 
 
-if __name__ == "__main__":
-    main()
+def summary(res: dict) -> str:
+    return json.dumps({k: {"speedup": v["speedup"]["median"], "seam_ratio": {m: round(s["mean"], 3) for m, s in
+                                                                            v.get("seam_ratio", {}).items()}}
+                       for k, v in res["runs"].items()}, indent=1)
+
+
+if __name__ == "__main__":           # the same as python -m benchmarks longseq_parallel ...
+    import sys
+
+    from .__main__ import main
+    sys.exit(main(["longseq_parallel", *sys.argv[1:]]))

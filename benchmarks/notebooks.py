@@ -18,9 +18,10 @@ import subprocess
 import sys
 import time
 
-from .report import COURSE, row
+from .report import COURSE, notebooks_block, row
 from .runner import ROOT, Options
 
+README_BLOCKS = {"notebooks": notebooks_block}     # the README's course table, with these run times
 NOTEBOOK_BUDGET_S = 90.0
 SUITE_BUDGET_S = 8 * 60.0
 CORES = 2

@@ -26,17 +26,15 @@ Two sets of material (:data:`MATERIALS`), the same twelve texts in the same twel
   before any model ran on it: the oracle's margin is about 0.12, so BC has room to show how
   well a model follows.
 
-Material: ``python -m benchmarks.ood_speech --make [--material paced]`` writes the WAVs to
+Material: ``python -m benchmarks ood_speech --make [--material paced]`` writes the WAVs to
 ``benchmarks/ood_speech/`` (``ood_speech_paced/``; needs espeak-ng and sox; the files are
-committed, so the check itself needs neither). ``python -m benchmarks.ood_speech [--model DIR]
+committed, so the check itself needs neither). ``python -m benchmarks ood_speech [--model DIR]
 [--material paced]`` writes ``benchmarks/results/ood_speech.json``
 (``ood_speech_paced.json``).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import shutil
 import subprocess
 import tempfile
@@ -144,7 +142,7 @@ def make_material(name: str = "dense", out: Path | None = None, seed: int = 0) -
             sf.write(str(path), y, sr, subtype="PCM_16")
             paths.append(path)
     (out / "README.md").write_text(
-        "Speech made for `benchmarks/ood_speech.py` with espeak-ng and sox (`python -m benchmarks.ood_speech "
+        "Speech made for `benchmarks/ood_speech.py` with espeak-ng and sox (`python -m benchmarks ood_speech "
         f"--make --material {name}`); the texts are written for this check. sox dithers when it writes 16-bit samples, so a re-make "
         "differs from the committed files by that dither (about 70 dB below the speech) and nothing else. "
         + (f"Set `{name}`: every voice at {m['rate']:g} of the speed below, {gap} ms between words. " if name != "dense"
@@ -187,7 +185,9 @@ def oracle(audios: list, sk, mc) -> list[dict]:
     return out
 
 
-def run(model_dir=None, seeds=(0, 1, 2), folder: Path = MATERIAL) -> dict:
+def measure(model_dir=None, seeds=(0, 1, 2), folder: Path = MATERIAL) -> dict:
+    """Both BCs of every clip in ``folder`` with the model at ``model_dir`` (default: the shipped
+    one), one generation per seed, and the oracle's."""
     from diffgesture_lite.checkpoint import load_model
     from diffgesture_lite.longseq import generate_long, load_audio
     from diffgesture_lite.metrics import audio_beats, beat_consistency, jitter, train_mean_change
@@ -195,7 +195,7 @@ def run(model_dir=None, seeds=(0, 1, 2), folder: Path = MATERIAL) -> dict:
     folder = Path(folder)
     files = sorted(folder.glob("*.wav"))
     if len(files) < 2:
-        raise FileNotFoundError(f"need at least 2 WAVs in {folder}: run `python -m benchmarks.ood_speech --make`")
+        raise FileNotFoundError(f"need at least 2 WAVs in {folder}: run `python -m benchmarks ood_speech --make`")
     model = load_model(model_dir)
     sk = model.cfg.skeleton
     mc = train_mean_change(sk)
@@ -235,30 +235,36 @@ def run(model_dir=None, seeds=(0, 1, 2), folder: Path = MATERIAL) -> dict:
             "seconds": round(time.perf_counter() - t_start, 1), "torch": torch.__version__}
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_arguments(p) -> None:
     p.add_argument("--make", action="store_true", help="(re)make the speech material with espeak-ng and sox")
     p.add_argument("--material", default="dense", choices=list(MATERIALS),
                    help="dense: espeak's own pace; paced: slower, with pauses between words (default dense)")
-    p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped model)")
-    p.add_argument("--out", type=Path, default=None, help="results JSON (default: the set's, in the package's results/)")
-    args = p.parse_args(argv)
-    m = material(args.material)
-    if args.make:
-        for path in make_material(args.material):
+
+
+def results_name(opts) -> str:
+    return material(opts.extra["material"])["results"].name
+
+
+def run(opts) -> dict | None:
+    """The check on the chosen material; with ``--make`` only the material is made (nothing to record)."""
+    m = material(opts.extra["material"])
+    if opts.extra["make"]:
+        for path in make_material(opts.extra["material"]):
             print(f"wrote {path}")
-        return {}
-    res = run(args.model, folder=m["folder"])
-    args.out = m["results"] if args.out is None else args.out
-    print(f"{args.material}: {res['onsets_per_second']:.1f} onsets/s")
-    print(f"BC own {res['bc_own']:.3f}, other clip's audio {res['bc_other']:.3f}: margin {res['margin']:+.3f} "
-          f"(se {res['margin_se']:.3f}; {res['clips_with_positive_margin']}/{res['n_clips']} clips positive)")
-    print(f"oracle (the talks' performer at the clip's onsets): BC own {res['oracle_bc_own']:.3f}, other "
-          f"{res['oracle_bc_other']:.3f}: margin {res['oracle_margin']:+.3f} (se {res['oracle_margin_se']:.3f})")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(res, indent=2))
-    return res
+        return None
+    return measure(opts.model, folder=m["folder"])
 
 
-if __name__ == "__main__":
-    main()
+def summary(res: dict) -> str:
+    return (f"{res['material']}: {res['onsets_per_second']:.1f} onsets/s\n"
+            f"BC own {res['bc_own']:.3f}, other clip's audio {res['bc_other']:.3f}: margin {res['margin']:+.3f} "
+            f"(se {res['margin_se']:.3f}; {res['clips_with_positive_margin']}/{res['n_clips']} clips positive)\n"
+            f"oracle (the talks' performer at the clip's onsets): BC own {res['oracle_bc_own']:.3f}, other "
+            f"{res['oracle_bc_other']:.3f}: margin {res['oracle_margin']:+.3f} (se {res['oracle_margin_se']:.3f})")
+
+
+if __name__ == "__main__":           # the same as python -m benchmarks ood_speech ...
+    import sys
+
+    from .__main__ import main
+    sys.exit(main(["ood_speech", *sys.argv[1:]]))

@@ -1,36 +1,34 @@
 """The README's findings in prose, written from the committed results (no sampling here).
 
-    python -m benchmarks.readme_prose [--readme README.md] [--check]
+    python -m benchmarks readme_prose                 # or: python -m benchmarks --render readme_prose
+    python -m benchmarks --render --check readme_prose   # which blocks differ from the results
 
 Every measured number in the README's text comes from a results file: the tables from the
-scripts that name them, and the sentences around them from this module, which formats each one
-from the file that holds it and writes it between ``<!-- NAME:start -->`` and ``<!-- NAME:end -->``
-(one block per entry of :data:`BLOCKS`). A comparison the text states ("missed", "within one
-standard error") is computed here too, so the sentence changes with the numbers.
-``tests/test_prose.py`` renders every block from the committed files and fails if the README
-holds anything else; ``--check`` does the same from the command line.
+benchmarks that render them, and the sentences around them from this module, which formats each
+one from the file that holds it; the runner writes it between ``<!-- NAME:start -->`` and
+``<!-- NAME:end -->`` (one block per entry of :data:`README_BLOCKS`). A comparison the text states
+("missed", "within one standard error") is computed here too, so the sentence changes with the
+numbers. ``tests/test_prose.py`` renders every block from the committed files and fails if the
+README holds anything else.
 """
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from diffgesture_lite.data import FPS, N_POSES, STRIDE
-from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE, write_between_markers
+from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE
 from diffgesture_lite.resources import asset_path
 
 from .ablations import seed_values
 from .runner import RESULTS as RESULTS_DIR
 
 HERE = Path(__file__).resolve().parent
-README = HERE.parent / "README.md"
 ME, NULL, OTHER, GT = "DiffGesture (tiny)", "control: null context", "control: other window's audio", "ground truth"
 SHIPPED = "course recipe + EMA 0.999, lr 1e-3, 18,000 steps (shipped)"
 BEFORE = "course recipe + EMA 0.999, 16,000 steps (shipped before)"
@@ -369,7 +367,7 @@ def missed_note() -> str:
         f"{100 * b1['stand_in_fraction']:.1f}%; at batch 32 the overhead is {100 * b32['overhead_fraction']:.1f}%.")
 
 
-BLOCKS: dict[str, Callable[[], str]] = {
+README_BLOCKS: dict[str, Callable[[], str]] = {
     "guidance_note": guidance_note,
     "recipe_intro": recipe_intro,
     "candidates_note": candidates_note,
@@ -381,31 +379,8 @@ BLOCKS: dict[str, Callable[[], str]] = {
 }
 
 
-def render(name: str) -> str:
-    return BLOCKS[name]()
+if __name__ == "__main__":           # the same as python -m benchmarks readme_prose ...
+    import sys
 
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.readme_prose", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--readme", default=str(README), help="the README to write (default: the repository's)")
-    ap.add_argument("--check", action="store_true", help="only report blocks that differ; exit 1 if any")
-    args = ap.parse_args(argv)
-    text = Path(args.readme).read_text(encoding="utf-8")
-    stale = []
-    for name in BLOCKS:
-        block = render(name)
-        if args.check:
-            if f"<!-- {name}:start -->\n{block}\n<!-- {name}:end -->" not in text:
-                stale.append(name)
-        else:
-            write_between_markers(args.readme, name, block)
-    if stale:
-        print(f"{args.readme}: stale blocks {stale}; run python -m benchmarks.readme_prose", file=sys.stderr)
-        return 1
-    if not args.check:
-        print(f"wrote {len(BLOCKS)} blocks into {args.readme}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    from .__main__ import main
+    sys.exit(main(["readme_prose", *sys.argv[1:]]))

@@ -7,17 +7,15 @@ smooth t0 = 25, guidance 1.15) on part of the synthetic test split and scored: F
 Diversity with each window's own audio and with another talk's audio, jerk and acceleration
 against the ground truth's, and the wall time of training.
 
-    python -m benchmarks.recipe [--steps 2000] [--only paper course ...]
-    python -m benchmarks.recipe --table --readme README.md      # the README's table, from the results
+    python -m benchmarks recipe [--steps 2000] [--only paper course ...]
+    python -m benchmarks --render recipe        # the README's table, from the results
 
 Results go to ``benchmarks/results/recipe.json`` (committed, read by notebook 09); a variant already there with the same budget
-and seed is not repeated (the script can be resumed).
+and seed is not repeated (the run can be resumed: the results are saved after every variant).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from pathlib import Path
 
@@ -25,14 +23,15 @@ import torch
 
 from diffgesture_lite.config import COURSE_RECIPE, preset
 from diffgesture_lite.data import SyntheticCoSpeech
-from diffgesture_lite.evaluate import make_scorer, sample_split, write_between_markers
+from diffgesture_lite.evaluate import make_scorer, sample_split
 from diffgesture_lite.metrics import load_feature_extractor
 from diffgesture_lite.model import DiffGesture
 from diffgesture_lite.resources import read_results
 from diffgesture_lite.sampling import SamplingConfig
 from diffgesture_lite.train import RECIPES, train
 
-__all__ = ["VARIANTS", "RESULTS", "EVAL_SAMPLING", "variant", "run_one", "load_results", "results_table", "main"]
+__all__ = ["VARIANTS", "RESULTS", "EVAL_SAMPLING", "variant", "run_one", "load_results", "results_table",
+           "readme_table", "add_arguments", "run", "README_BLOCKS"]
 
 RESULTS = Path(__file__).resolve().parent / "results" / "recipe.json"
 EVAL_SAMPLING = SamplingConfig()   # the defaults: DDPM-500, smooth (quadratic, t0 = 25), guidance 1.15
@@ -119,50 +118,59 @@ def results_table(results: dict) -> str:
 
 def load_results(path: str | Path | None = None) -> dict:
     """The committed recipe results, keyed by variant name."""
-    return read_results(RESULTS if path is None else path, "python -m benchmarks.recipe")
+    return read_results(RESULTS if path is None else path, "python -m benchmarks recipe")
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=2000)
+def readme_table() -> str:
+    """The README's table (``<!-- recipe -->``), from the committed results."""
+    return results_table(load_results())
+
+
+README_BLOCKS = {"recipe": readme_table}
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--steps", type=int, default=2000, help="training steps of every variant (default 2000)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--only", nargs="*", default=None, help=f"variants to run (default: all): {list(VARIANTS)}")
-    p.add_argument("--test-talks", type=int, default=5, help="test talks to sample (21 windows each)")
-    p.add_argument("--out", type=Path, default=RESULTS)
-    p.add_argument("--readme", default=None, help="README to update between <!-- recipe --> markers")
-    p.add_argument("--table", action="store_true", help="only rewrite the table from the results (no training)")
-    args = p.parse_args(argv)
-    if args.table:
-        results = load_results(args.out)
-        text = results_table(results)
-        print(text)
-        if args.readme:
-            write_between_markers(args.readme, "recipe", text)
-        return results
-    todo = args.only or list(VARIANTS)
+    p.add_argument("--test-talks", type=int, default=5, help="test talks to sample (21 windows each; default 5)")
+
+
+def run(opts) -> dict:
+    """Train and score every variant of ``--only`` (default: all) not in the results yet with the
+    same budget, seed and test windows; the results are saved after every variant (``opts.save``)."""
+    if opts.model:
+        raise ValueError("recipe trains its own models; --model does not apply")
+    steps, seed, test_talks = opts.extra["steps"], opts.extra["seed"], opts.extra["test_talks"]
+    todo = opts.extra["only"] or list(VARIANTS)
     for n in todo:
         variant(n)  # fail early on a bad name
-    results = json.loads(args.out.read_text()) if args.out.exists() else {}
     data = {48: SyntheticCoSpeech("train"), "val": SyntheticCoSpeech("val"),
-            "test": SyntheticCoSpeech("test", n_talks=args.test_talks)}
-    ae = load_feature_extractor()
+            "test": SyntheticCoSpeech("test", n_talks=test_talks)}
+    ae = load_feature_extractor(opts.ae)
+    results = opts.previous()
     for name in todo:
+        results = {**results, **opts.previous()}      # another process may run other variants into the file
         done = results.get(name, {})
-        if (done.get("steps"), done.get("seed"), done.get("test_windows")) == (args.steps, args.seed, len(data["test"])):
+        if (done.get("steps"), done.get("seed"), done.get("test_windows")) == (steps, seed, len(data["test"])):
             print(f"{name}: done already", flush=True)
             continue
         t = time.perf_counter()
-        r = run_one(name, args.steps, args.seed, data, ae, args.test_talks)
+        r = run_one(name, steps, seed, data, ae, test_talks)
         print(f"{name}: jerk {r['jerk_ratio']:.2f}x acc {r['acceleration_ratio']:.2f}x FGD {r['own']['FGD']:.2f} "
               f"(other audio {r['other']['FGD']:.2f}) BC {r['own']['BC']:.3f} (other {r['other']['BC']:.3f}) "
               f"train {r['train_seconds']:.0f} s ({time.perf_counter() - t:.0f} s)", flush=True)
-        # re-read before writing: another process may run other variants into the same file
-        results = json.loads(args.out.read_text()) if args.out.exists() else {}
-        results[name] = r
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2))
+        results = {**results, **opts.previous(), name: r}
+        opts.save(results)
     return results
 
 
-if __name__ == "__main__":
-    main()
+def summary(results: dict) -> str:
+    return results_table(results)
+
+
+if __name__ == "__main__":           # the same as python -m benchmarks recipe ...
+    import sys
+
+    from .__main__ import main
+    sys.exit(main(["recipe", *sys.argv[1:]]))

@@ -1,21 +1,20 @@
-"""The README's tables from the benchmarks' saved results: rows with targets, the benchmarks
-table and the course table (each notebook with its measured run time).
+"""The README's tables from the suite's saved results: rows with targets, the benchmark table and
+the course table (each notebook with its measured run time).
 
-A row is one line of the benchmarks table: a measure, its value, and optionally a target with
-met/missed. :func:`update_readme` rewrites both tables between their markers in README.md.
+A row is one line of the benchmark table: a measure, its value, and optionally a target with
+met/missed. :func:`benchmarks_block` and :func:`notebooks_block` render the two README blocks
+(the runner writes them, :func:`benchmarks.runner.write_readme`).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+import json
 
-from .runner import ROOT, load_results
+from . import BENCHMARKS, results_dir
 
-__all__ = ["README", "COURSE", "fmt", "row", "skipped", "results_table", "course_table", "update_readme"]
+__all__ = ["COURSE", "fmt", "row", "skipped", "load_results", "results_table", "course_table",
+           "benchmarks_block", "notebooks_block"]
 
-README = ROOT / "README.md"
-MARKER = "benchmarks"
-SECTION = "## Benchmarks"
 # what each notebook builds: the README's course table (with the measured run times) comes from here
 COURSE = {
     "00_overview.ipynb": "the course map and the paper on one page",
@@ -105,35 +104,24 @@ def results_table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def ensure_readme_section(path: Path = README) -> None:
-    """Add a "## Benchmarks" section with the markers just before "## Cite" if it is missing."""
-    src = path.read_text()
-    if f"<!-- {MARKER}:start -->" in src:
-        return
-    section = (f"{SECTION}\n\n"
-               "Speed, memory and run-time budgets, measured by `python -m benchmarks` (all; or name some,\n"
-               "e.g. `python -m benchmarks sampling noise`; `--quick` for a smoke test that leaves this table\n"
-               "alone). Every figure is a median of repeats; the JSON files in `benchmarks/results/` hold the\n"
-               "settings, every repeat and the machine. Where a target is missed the table says so.\n\n"
-               f"<!-- {MARKER}:start -->\n(not yet generated)\n<!-- {MARKER}:end -->\n\n")
-    if "## Cite" in src:
-        src = src.replace("## Cite", section + "## Cite", 1)
-    else:
-        src = src.rstrip("\n") + "\n\n" + section
-    path.write_text(src)
+def load_results(quick: bool = False) -> list[dict]:
+    """The suite's saved results, in the order of :data:`benchmarks.BENCHMARKS`."""
+    paths = [results_dir(quick) / f"{name}.json" for name in BENCHMARKS]
+    return [json.loads(p.read_text()) for p in paths if p.is_file()]
 
 
-def update_readme(path: Path = README) -> None:
-    """Regenerate the README table from the saved full (non-quick) results."""
-    from diffgesture_lite.evaluate import write_between_markers
-
-    ensure_readme_section(path)
+def benchmarks_block() -> str:
+    """The README's benchmark table (``<!-- benchmarks -->``), from the saved full results."""
     results = load_results(quick=False)
-    text = results_table(results) if results else "(not yet generated)"
-    write_between_markers(path, MARKER, text)
-    timed = next((r for r in results if r["benchmark"] == "notebooks"), None)
-    if timed is not None:
-        write_between_markers(path, "notebooks", course_table(timed))
+    return results_table(results) if results else "(not yet generated)"
+
+
+def notebooks_block() -> str:
+    """The README's course table (``<!-- notebooks -->``), with the run times of ``notebooks.json``."""
+    path = results_dir(False) / "notebooks.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"no results at {path}: run `python -m benchmarks notebooks`")
+    return course_table(json.loads(path.read_text()))
 
 
 def course_table(result: dict) -> str:

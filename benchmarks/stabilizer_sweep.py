@@ -6,15 +6,12 @@ t0 in {10, 25, 50, 100}, all DDPM-500 with guidance 1.15 from the same x_T (seed
 synthetic test split: acceleration and jerk (joint positions), FGD, BC and Diversity, and the
 jerk relative to naive sampling. Notebook 05 reads ``benchmarks/results/stabilizer_sweep.json``.
 
-    python -m benchmarks.stabilizer_sweep [--model DIR] [--test-talks 10]
+    python -m benchmarks stabilizer_sweep [--model DIR] [--test-talks 10]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
-from pathlib import Path
 
 import torch
 
@@ -41,16 +38,15 @@ def runs() -> dict:
     return out
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--model", default=None, help="checkpoint folder (default: the shipped model)")
-    p.add_argument("--test-talks", type=int, default=10)
-    p.add_argument("--out", type=Path, default=RESULTS)
-    args = p.parse_args(argv)
-    model = load_model(args.model)
+def add_arguments(p) -> None:
+    p.add_argument("--test-talks", type=int, default=10, help="test talks (21 windows each; default: all 10)")
+
+
+def run(opts) -> dict:
+    model = load_model(opts.model)
     sk = model.cfg.skeleton
-    test = SyntheticCoSpeech("test", sk, n_talks=args.test_talks)
-    score = make_scorer(test, SyntheticCoSpeech("train", sk), load_feature_extractor(), seed=0)
+    test = SyntheticCoSpeech("test", sk, n_talks=opts.extra["test_talks"])
+    score = make_scorer(test, SyntheticCoSpeech("train", sk), load_feature_extractor(opts.ae), seed=0)
     res = {"ground truth": score(test.poses)}
     t_all = time.perf_counter()
     for name, kw in runs().items():
@@ -62,13 +58,14 @@ def main(argv=None) -> dict:
               f"({res[name]['jerk_vs_naive']:.3f}x naive) FGD {res[name]['FGD']:.3f} BC {res[name]['BC']:.3f} "
               f"Div {res[name]['Diversity']:.2f}", flush=True)
     out = {"metrics": res, "clips": len(test), "t0s": list(T0S), "ramps": list(RAMPS), "guidance": GUIDANCE,
-           "sampler": "ddpm-500, seed 0 (same x_T for every run)", "model": str(args.model or "shipped"),
+           "sampler": "ddpm-500, seed 0 (same x_T for every run)", "model": str(opts.model or "shipped"),
            "seconds": round(time.perf_counter() - t_all, 1), "torch": torch.__version__,
            "threads": torch.get_num_threads()}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=2))
     return out
 
 
-if __name__ == "__main__":
-    main()
+if __name__ == "__main__":           # the same as python -m benchmarks stabilizer_sweep ...
+    import sys
+
+    from .__main__ import main
+    sys.exit(main(["stabilizer_sweep", *sys.argv[1:]]))

@@ -1,22 +1,21 @@
 """The shipped model against its targets, from the committed results (no sampling here).
 
-    python -m benchmarks.targets [--readme README.md]
+    python -m benchmarks targets        # or: python -m benchmarks --render targets
 
 Reads ``benchmarks/results/eval_tiny.json`` (``python -m diffgesture_lite evaluate``),
 ``benchmarks/results/ood_speech.json`` and ``ood_speech_paced.json`` (``python -m
-benchmarks.ood_speech [--material paced]``),
+benchmarks ood_speech [--material paced]``),
 ``benchmarks/results/stabilizer_effect.json`` and ``train_speed.json`` (``python -m benchmarks``)
-and the size of the shipped files, and writes the table between ``<!-- targets:start -->`` and
+and the size of the shipped files, and renders the table between ``<!-- targets:start -->`` and
 ``<!-- targets:end -->`` in the README. A missed target says so.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
-from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE, write_between_markers
+from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE
 from diffgesture_lite.resources import DEFAULT_MODEL_PATH
 
 from .runner import RESULTS as RESULTS_DIR
@@ -94,16 +93,11 @@ def table() -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> str:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--readme", default=None, help="README to update between <!-- targets --> markers")
-    args = p.parse_args(argv)
-    t = table()
-    print(t)
-    if args.readme:
-        write_between_markers(args.readme, "targets", t)
-    return t
+README_BLOCKS = {"targets": table}
 
 
-if __name__ == "__main__":
-    main()
+if __name__ == "__main__":           # the same as python -m benchmarks targets
+    import sys
+
+    from .__main__ import main
+    sys.exit(main(["targets", *sys.argv[1:]]))

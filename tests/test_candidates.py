@@ -6,6 +6,7 @@ import json
 import pytest
 
 from benchmarks import candidates
+from benchmarks.runner import options, run_benchmark
 
 
 def _files(tmp_path, paced_material="ood_speech_paced"):
@@ -30,8 +31,8 @@ def test_the_measures_come_from_the_files(tmp_path):
     assert c["jerk_ratio"] == pytest.approx(1.25) and (c["ood_margin"], c["paced_margin"]) == (0.03, 0.1)
     out, other = tmp_path / "cands.json", tmp_path / "other"
     other.mkdir()
-    res = candidates.main(["--add", "a run", *_files(other), "--out", str(out)])
-    assert json.loads(out.read_text())["candidates"].keys() == {"a run"} == res["candidates"].keys()
+    res, path = run_benchmark("candidates", options("candidates", ["--add", "a run", *_files(other)]), out=out)
+    assert path == out and json.loads(out.read_text())["candidates"].keys() == {"a run"} == res["candidates"].keys()
     assert "| a run | 0.800 | 0.50 | +0.120 | 1.25 | +0.030 (se 0.010, 9/12) | +0.100 (se 0.010, 9/12) |" in \
         candidates.table(res)
 
@@ -39,3 +40,9 @@ def test_the_measures_come_from_the_files(tmp_path):
 def test_swapped_materials_are_refused(tmp_path):
     with pytest.raises(ValueError, match="paced material"):
         candidates.entry(*_files(tmp_path, paced_material="ood_speech"))
+
+
+def test_nothing_to_gather_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="give every candidate with --add"):
+        run_benchmark("candidates", options("candidates"), out=tmp_path / "cands.json")
+    assert not (tmp_path / "cands.json").exists()

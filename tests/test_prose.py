@@ -159,12 +159,12 @@ def test_readme_prose_types_no_measured_number():
 
 def test_readme_prose_blocks_are_what_the_results_say():
     # every generated sentence of the README, rendered again from the committed results files
-    from benchmarks import readme_prose
+    from benchmarks.runner import readme_blocks, stale_blocks
 
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
-    stale = [name for name in readme_prose.BLOCKS
-             if f"<!-- {name}:start -->\n{readme_prose.render(name)}\n<!-- {name}:end -->" not in text]
-    assert not stale, f"README blocks {stale} differ from the results: run python -m benchmarks.readme_prose"
+    blocks = readme_blocks(["readme_prose"])
+    assert {"findings", "guidance_note", "missed_note"} <= set(blocks)
+    stale = stale_blocks(blocks, ROOT / "README.md")
+    assert not stale, f"README blocks {stale} differ from the results: run python -m benchmarks --render readme_prose"
 
 
 def test_no_course_text_cites_a_file_outside_the_repository():
