@@ -172,12 +172,15 @@ def results_table(result: dict) -> str:
 
 
 def write_between_markers(path: str | Path, name: str, text: str) -> None:
-    """Replace the text between ``<!-- name:start -->`` and ``<!-- name:end -->`` in a file."""
+    """Replace the text between ``<!-- name:start -->`` and ``<!-- name:end -->`` in a file (each
+    there once, the start first); the rest of the file is kept as it is."""
     path = Path(path)
     src = path.read_text()
     start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
     if start not in src or end not in src:
         raise ValueError(f"{path} has no {start} ... {end} markers")
+    if src.count(start) != 1 or src.count(end) != 1 or src.index(end) < src.index(start):
+        raise ValueError(f"{path} must hold {start} once and after it {end} once")
     pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
     path.write_text(pattern.sub(lambda _: f"{start}\n{text}\n{end}", src, count=1))
 
