@@ -289,12 +289,11 @@ def _render(path: Path, audio, dirs_list, titles, onsets, skeleton):
 
 def _generate(model, audio, sampling, windows: str = "sequential"):
     from .longseq import generate_long
-    from .skeleton import normalize_dirs
 
     t = time.perf_counter()
     poses = generate_long(model, audio, sampling=sampling, windows=windows)  # (T, C) model space
     seconds = time.perf_counter() - t
-    dirs = normalize_dirs(poses + model.mean_dir, model.cfg.skeleton).numpy()
+    dirs = model.to_directions(poses).numpy()
     return _finite(dirs, "the generated motion"), seconds
 
 
@@ -330,7 +329,8 @@ def cmd_demo(args) -> dict:
     from .data import make_talk
     from .evaluate import model_label
     from .longseq import generate_windows
-    from .metrics import audio_beats, beat_consistency, jitter, train_mean_change
+    from .explore import clip_metrics
+    from .metrics import audio_beats, train_mean_change
     from .skeleton import animation_frames, dirs_to_joints, write_gif
 
     t_all = time.perf_counter()
@@ -361,11 +361,13 @@ def cmd_demo(args) -> dict:
     print(f"sampled {T} frames in {seconds:.1f} s; measuring BC and jitter ...", flush=True)
     mc = train_mean_change(sk)
     onsets = audio_beats(audio)[0]
-    report = {
+    scores = {k: clip_metrics(d, mc, onsets=onsets, skeleton=sk) for k, d in (("generated", dirs),
+                                                                               ("ground_truth", talk.dirs[:T]))}
+    report = {   # BC is None where it is undefined (a clip without motion beats, or audio without onsets)
         "talk": args.talk, "seconds_of_audio": round(T / FPS, 2), "sampling": sampling.to_dict(), "windows": windows,
-        "BC": {"generated": beat_consistency(dirs[None], mc, onsets=[onsets], skeleton=sk),
-               "ground_truth": beat_consistency(talk.dirs[None, :T], mc, onsets=[onsets], skeleton=sk)},
-        "jitter": {"generated": jitter(dirs, sk), "ground_truth": jitter(talk.dirs[:T], sk)},
+        "BC": {k: m["bc"] if m["bc_defined"] else None for k, m in scores.items()},
+        "motion_beats": {k: m["n_motion_beats"] for k, m in scores.items()}, "audio_beats": len(onsets),
+        "jitter": {k: {"acceleration": m["acceleration"], "jerk": m["jerk"]} for k, m in scores.items()},
         "timings_s": {"generation": round(seconds, 2)},
     }
     print(f"drawing the {T} frames of the GIF ...", flush=True)
@@ -378,7 +380,8 @@ def cmd_demo(args) -> dict:
         report["timings_s"]["gif"] = round(time.perf_counter() - t, 2)
         report["timings_s"]["total"] = round(time.perf_counter() - t_all, 2)
         js.write_text(json.dumps(report, indent=2))
-    print(f"BC {report['BC']['generated']:.3f} (ground truth {report['BC']['ground_truth']:.3f}); "
+    bc = {k: "undefined (no motion beats)" if v is None else f"{v:.3f}" for k, v in report["BC"].items()}
+    print(f"BC {bc['generated']} (ground truth {bc['ground_truth']}); "
           f"{report['timings_s']['total']:.0f} s in all; wrote:")
     for f in files:
         print(f"  {f}")
@@ -507,7 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("evaluate", help="FGD / BC / Diversity / jitter on the synthetic test split")
     e.add_argument("--out", default=None,
                    help="result JSON (default: outputs/eval.json; the shipped results are "
-                        "diffgesture_lite/results/eval_tiny.json)")
+                        "benchmarks/results/eval_tiny.json)")
     e.add_argument("--overwrite", action="store_true", help="replace the result JSON if it exists")
     e.add_argument("--readme", default=None, help="README to update between <!-- results --> markers")
     _add_sampling(e)
