@@ -3,7 +3,7 @@
 Every run trains the tiny preset with the course's recipe (``train.RECIPES["course"]`` on 192
 training talks, the way the shipped model is trained) for the same number of steps, batch and
 data, once per seed, then is evaluated like the shipped model: on the synthetic test split with
-DDPM-500, smooth sampling (the authors' quadratic schedule, t0 = 25) and guidance 1.15. Results
+DDPM-500, smooth sampling (the authors' quadratic ramp, t0 = 25) and guidance 1.15. Results
 go to ``benchmarks/results/ablations.json`` (committed, read by
 notebook 08): per setting the mean over seeds, its standard error
 and every seed's run. A seed already there with the same budget is not repeated (the run can

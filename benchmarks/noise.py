@@ -63,7 +63,7 @@ def run(opts: Options) -> dict:
                         target=(">=", RATIO_TARGET) if B == 1 else None,
                         note=f"{s['loop']['median'] * 1e6:.3g} vs {s['vectorised']['median'] * 1e6:.3g} µs per step"))
     return {
-        "settings": {"t": T_STEP, "t0": T0, "schedule": "quadratic", "repeats": repeats, "calls_per_timing": number,
+        "settings": {"t": T_STEP, "t0": T0, "ramp": "quadratic", "repeats": repeats, "calls_per_timing": number,
                      "threads": torch.get_num_threads()},
         "measurements": out,
         "rows": rows,

@@ -140,7 +140,7 @@ def noise_correlation(strategy: NoiseStrategy, n_samples: int = 2000, n_channels
     ``predicted`` (T+1,) is ``strategy.correlation()`` = sigma_a1(t)^2 for t = 0..T (Property 1).
     ``empirical`` is the Pearson correlation of frames 0 and 1 of ``n_samples`` drawn clips x
     ``n_channels`` at the steps ``t_empirical`` (default: 21 steps over 0..T plus 21 over 0..2 t0,
-    where the schedules change); ``se`` is its standard error (1 - rho^2) / sqrt(n). Two frames
+    where the ramps change); ``se`` is its standard error (1 - rho^2) / sqrt(n). Two frames
     suffice: every pair of frames correlates alike by construction. ``n_samples=0`` skips it.
     """
     T = strategy.num_steps

@@ -42,7 +42,7 @@ NOT_MEASURED: dict[str, str] = {
     "3.10": "a Python version (the README's requirement)",
     "3.11": "a Python version (the one CI uses)",
     "0.7": "exercise 06.3's BC threshold, a setting of its checker",
-    "0.5": "one half: the cosine schedule's 0.5 (1 + cos) and the square root's exponent",
+    "0.5": "one half: the cosine ramp's 0.5 (1 + cos) and the square root's exponent",
 }
 EXERCISE_ID = re.compile(r"0\d\.\d")   # "05.1": an exercise's name, not a number
 
