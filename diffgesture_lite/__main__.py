@@ -280,11 +280,11 @@ def _sampling(args, model=None):
 
 def _render(path: Path, audio, dirs_list, titles, onsets, skeleton):
     from .clip import FPS
-    from .skeleton import animate, dirs_to_joints, save_gif
+    from .skeleton import animation_frames, dirs_to_joints, write_gif
 
-    joints = [dirs_to_joints(d, skeleton) for d in dirs_list]
-    anim = animate(joints, skeleton, titles=titles, audio=audio, onsets=onsets)
-    return save_gif(anim, path, fps=FPS)
+    joints = [dirs_to_joints(d, skeleton) for d in dirs_list]      # drawn by blitting, as the demo's
+    return write_gif(animation_frames(joints, skeleton, fps=FPS, titles=titles, audio=audio, onsets=onsets),
+                     path, fps=FPS)
 
 
 def _generate(model, audio, sampling, windows: str = "sequential"):
