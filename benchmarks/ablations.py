@@ -21,7 +21,7 @@ import torch
 
 from diffgesture_lite.config import BACKBONES, context_flags, preset
 from diffgesture_lite.data import SyntheticCoSpeech
-from diffgesture_lite.evaluate import evaluate
+from diffgesture_lite.evaluate import evaluate, model_row
 from diffgesture_lite.metrics import load_feature_extractor
 from diffgesture_lite.model import DiffGesture
 from diffgesture_lite.resources import read_results
@@ -72,7 +72,7 @@ def run_one(context: str, backbone: str, steps: int, seed: int, data: dict, ae) 
     t = time.perf_counter()
     res = evaluate(model, data["test"], data["train48"], ae, controls=False,
                    sampling=EVAL_SAMPLING.replace(seed=seed))
-    row = res["rows"]["DiffGesture (tiny)"]
+    _, row = model_row(res)
     return {"context": context, "backbone": backbone, "steps": steps, "seed": seed,
             "n_parameters": model.n_parameters(), "train_seconds": round(hist["seconds"], 1),
             "eval_seconds": round(time.perf_counter() - t, 1), "val_loss": hist["val_loss"][-1],

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from diffgesture_lite.evaluate import model_row
 from diffgesture_lite.resources import read_results
 
 from .runner import RESULTS as RESULTS_DIR
@@ -32,17 +33,18 @@ def entry(model_dir: str | Path, eval_json: str | Path, ood_json: str | Path, pa
     """One candidate: its training record, its evaluation rows and the targets' measures."""
     model_dir = Path(model_dir)
     info = json.loads((model_dir / "model.json").read_text())["info"]
-    rows = json.loads(Path(eval_json).read_text())["rows"]
+    result = json.loads(Path(eval_json).read_text())
+    rows = result["rows"]
     ood, paced = json.loads(Path(ood_json).read_text()), json.loads(Path(paced_json).read_text())
     if paced.get("material") != "ood_speech_paced" or ood.get("material", "ood_speech") != "ood_speech":
         raise ValueError(f"{ood_json} must be a run on the dense material and {paced_json} one on the paced "
                          f"material, got {ood.get('material')!r} and {paced.get('material')!r}")
-    me, other, gt = rows["DiffGesture (tiny)"], rows["control: other window's audio"], rows["ground truth"]
+    (me_name, me), other, gt = model_row(result), rows["control: other window's audio"], rows["ground truth"]
     return {"train_command": info["command"], "train_seconds": info["seconds"], "final_val_loss": info["final_val_loss"],
             "evaluate_command": f"python -m diffgesture_lite evaluate --model {model_dir} --out {eval_json}",
             "ood_command": f"python -m benchmarks ood_speech --model {model_dir} --out {ood_json}",
             "paced_command": f"python -m benchmarks ood_speech --model {model_dir} --material paced --out {paced_json}",
-            "rows": rows, "fgd_ratio_own_other": me["FGD"] / other["FGD"], "bc_margin": me["BC"] - other["BC"],
+            "rows": rows, "model_row": me_name, "fgd_ratio_own_other": me["FGD"] / other["FGD"], "bc_margin": me["BC"] - other["BC"],
             "jerk_ratio": me["jerk"] / gt["jerk"], "ood_margin": ood["margin"], "ood_margin_se": ood["margin_se"],
             "ood_clips_positive": ood["clips_with_positive_margin"], "ood_clips": ood["n_clips"],
             "paced_margin": paced["margin"], "paced_margin_se": paced["margin_se"],
@@ -53,7 +55,7 @@ def table(results: dict) -> str:
     lines = ["| candidate | FGD | FGD own / other | BC own - other | jerk / truth | unheard speech, dense | "
              "unheard speech, paced |", "|---|---|---|---|---|---|---|"]
     for name, c in results["candidates"].items():
-        lines.append(f"| {name} | {c['rows']['DiffGesture (tiny)']['FGD']:.3f} | {c['fgd_ratio_own_other']:.2f} | "
+        lines.append(f"| {name} | {model_row(c)[1]['FGD']:.3f} | {c['fgd_ratio_own_other']:.2f} | "
                      f"{c['bc_margin']:+.3f} | {c['jerk_ratio']:.2f} | {c['ood_margin']:+.3f} (se {c['ood_margin_se']:.3f}, "
                      f"{c['ood_clips_positive']}/{c['ood_clips']}) | {c['paced_margin']:+.3f} "
                      f"(se {c['paced_margin_se']:.3f}, {c['paced_clips_positive']}/{c['paced_clips']}) |")

@@ -22,14 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from diffgesture_lite.data import FPS, N_POSES, STRIDE
-from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE
+from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE, model_row
 from diffgesture_lite.resources import asset_path
 
 from .ablations import seed_values
 from .runner import RESULTS as RESULTS_DIR
 
 HERE = Path(__file__).resolve().parent
-ME, NULL, OTHER, GT = "DiffGesture (tiny)", "control: null context", "control: other window's audio", "ground truth"
+ME, NULL, OTHER, GT = "the model", "control: null context", "control: other window's audio", "ground truth"
 SHIPPED = "course recipe + EMA 0.999, lr 1e-3, 18,000 steps (shipped)"
 BEFORE = "course recipe + EMA 0.999, 16,000 steps (shipped before)"
 NO_EMA = "course recipe, 8,000 steps"
@@ -40,6 +40,12 @@ PAPER_TABLE2_FGD = {"000": 12.542, "001": 10.275, "010": 3.474, "100": 1.506, "0
 
 def _results(name: str) -> dict:
     return json.loads((RESULTS_DIR / name).read_text())
+
+
+def _rows(result: dict) -> dict:
+    """A result's rows with its model's row (evaluate.model_row: the committed results' old name,
+    or the name a new result gives it) also under ``ME``."""
+    return result["rows"] | {ME: model_row(result)[1]}
 
 
 def _bench(name: str) -> dict:
@@ -99,13 +105,13 @@ def recipe_intro() -> str:
 def candidates_note() -> str:
     c = _results("shipped_candidates.json")["candidates"]
     me, before = c[SHIPPED], c[BEFORE]
-    fgd = {k: v["rows"][ME]["FGD"] for k, v in c.items()}
+    fgd = {k: _rows(v)[ME]["FGD"] for k, v in c.items()}
     jerk_rank = sorted(c, key=lambda k: c[k]["jerk_ratio"]).index(SHIPPED) + 1
     ood_best = max(c, key=lambda k: c[k]["ood_margin"]) == SHIPPED
     assert min(fgd, key=fgd.get) == SHIPPED and max(c, key=lambda k: c[k]["bc_margin"]) == SHIPPED, (
         "the note below says the shipped candidate has the lowest FGD and the largest BC margin")
     lr2 = next(k for k in c if "lr 2e-3" in k)
-    rows = me["rows"]
+    rows = _rows(me)
     oracle = rows[OTHER_ORACLE]["FGD"]
     ratio_oracle = rows[ME]["FGD"] / oracle
     return (
@@ -160,7 +166,7 @@ def spearman_exact(x: list[float], y: list[float]) -> tuple[float, float]:
 
 
 def findings() -> str:
-    ev, ev1 = _results("eval_tiny.json")["rows"], _results("eval_tiny_seed1.json")["rows"]
+    ev, ev1 = _rows(_results("eval_tiny.json")), _rows(_results("eval_tiny_seed1.json"))
     me, gt, null, other = ev[ME], ev[GT], ev[NULL], ev[OTHER]
     oracle, wordless = ev[OTHER_ORACLE], ev[WORDLESS_ORACLE]
     info, diag = _paper_model()
@@ -262,7 +268,7 @@ def findings() -> str:
         "varied`: pitch, formants per vowel, fricatives, breath, room noise), trained like the 8,000-step model: "
         f"{varied_ood['margin']:+.3f} (standard error {varied_ood['margin_se']:.3f}) on the same clips, validation "
         f"loss {varied['final_val_loss']:.4f} against {cand[NO_EMA]['final_val_loss']:.4f}, FGD "
-        f"{varied['rows'][ME]['FGD']:.2f} (`benchmarks/results/*_varied_voice.json`; not shipped).",
+        f"{_rows(varied)[ME]['FGD']:.2f} (`benchmarks/results/*_varied_voice.json`; not shipped).",
         "- **The stabilizer has little left to do on the shipped model.** With the course's recipe every "
         f"strategy, ramp and t0 of `python -m benchmarks.stabilizer_sweep` gives jerk, FGD and BC within "
         f"{100 * spread['jerk']:.1f}%, {100 * spread['FGD']:.1f}% and {100 * spread['BC']:.1f}% of each other "

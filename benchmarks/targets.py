@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE
+from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE, model_row
 from diffgesture_lite.resources import DEFAULT_MODEL_PATH
 
 from .runner import RESULTS as RESULTS_DIR
@@ -38,7 +38,7 @@ def rows() -> list[tuple[str, str, float | None, bool | None, str]]:
     ev = _load(RESULTS_DIR / "eval_tiny.json")
     if ev:
         r = ev["rows"]
-        gt, me, other = r["ground truth"], r["DiffGesture (tiny)"], r["control: other window's audio"]
+        gt, me, other = r["ground truth"], model_row(ev)[1], r["control: other window's audio"]
         add("acceleration / ground truth's", "<=", 2, me["acceleration"] / gt["acceleration"],
             f"{me['acceleration']:.2f} vs {gt['acceleration']:.2f}")
         add("jerk / ground truth's", "<=", 2, me["jerk"] / gt["jerk"], f"{me['jerk']:.1f} vs {gt['jerk']:.1f}")
