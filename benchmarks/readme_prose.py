@@ -239,7 +239,7 @@ def findings() -> str:
         f"stricter count against the oracle ({strict1:.2f} at seed 1) it {holds(strict1)} at seed 1. BC, which "
         f"measures the timing, separates own from other audio clearly (margin {me['BC'] - other['BC']:.3f}).",
         "- **On speech it never heard it follows the audio where BC can show it.** Two sets of twelve "
-        "espeak-ng voices changed with sox speak the same twelve texts (`python -m benchmarks.ood_speech "
+        "espeak-ng voices changed with sox speak the same twelve texts (`python -m benchmarks ood_speech "
         "[--material paced]`). On the **paced** set (`benchmarks/ood_speech_paced/`: every voice at 0.85 of "
         f"its speed with 150 ms between words, {paced['onsets_per_second']:.1f} onsets a second), BC with the "
         f"clip's own audio beats BC with another clip's audio by **{paced['margin']:.3f}** (standard error "
@@ -259,7 +259,7 @@ def findings() -> str:
         f"speech by {_oracle_margin_note(paced)}, and our model's {paced['margin']:.3f} is "
         f"{'within' if within else 'more than'} one standard error of that. The paced set was chosen by its "
         "oracle alone, before any model ran on it. What the model's listening survives is measured on the "
-        "synthetic split (`python -m benchmarks.audio_robustness`): with its own and another window's audio "
+        "synthetic split (`python -m benchmarks audio_robustness`): with its own and another window's audio "
         "changed alike, the BC margin is "
         + ", ".join(f"{v:+.3f} ({k})" for k, v in rob_m.items())
         + f" (the smallest {min(rob_m.values()):+.3f}). So level, level contrast and onset sharpness are not what "
@@ -270,7 +270,7 @@ def findings() -> str:
         f"loss {varied['final_val_loss']:.4f} against {cand[NO_EMA]['final_val_loss']:.4f}, FGD "
         f"{_rows(varied)[ME]['FGD']:.2f} (`benchmarks/results/*_varied_voice.json`; not shipped).",
         "- **The stabilizer has little left to do on the shipped model.** With the course's recipe every "
-        f"strategy, ramp and t0 of `python -m benchmarks.stabilizer_sweep` gives jerk, FGD and BC within "
+        f"strategy, ramp and t0 of `python -m benchmarks stabilizer_sweep` gives jerk, FGD and BC within "
         f"{100 * spread['jerk']:.1f}%, {100 * spread['FGD']:.1f}% and {100 * spread['BC']:.1f}% of each other "
         f"(range over mean, {len(runs)} runs on {_results('stabilizer_sweep.json')['clips']} clips, one "
         "sampling seed), because the x0-predicting network removes frame-independent noise itself. On the "
@@ -347,7 +347,7 @@ def longseq_note() -> str:
         "each window's seed frames tied to its neighbour's overlapping frames at every step, as EDGE does for "
         "long dance) or `--windows sequential` (the paper's: one window after another). On a 60 s talk, 2 "
         f"threads, {len(runs['tiny ddpm-500']['speedup']['values'])} alternated repeats (`python -m "
-        "benchmarks.longseq_parallel`, `benchmarks/results/longseq_parallel.json`), parallel is "
+        "benchmarks longseq_parallel`, `benchmarks/results/longseq_parallel.json`), parallel is "
         f"{speed('tiny ddpm-500')} faster for the shipped `tiny` at DDPM-500 (the 2.5x target is "
         f"{'met' if tiny >= 2.5 else 'missed'}), {speed('tiny ddim-50')} at DDIM-50, and {speed('ted_gesture ddim-50')} "
         f"for a randomly initialised `ted_gesture` at DDIM-50 ({'met' if ted >= 2.5 else 'missed: its forward is bound by arithmetic, so a batch of windows costs nearly as much per window as one'}). "
