@@ -18,9 +18,8 @@ and uploads never reach another's page. The notebook calls :func:`app`, which bu
   gets a fresh kernel and waits for all of that;
 * the first answer is *shown* once the page is connected, not while the notebook runs: Voila's
   executor (nbclient) mirrors every output captured by an ``Output`` widget back to the kernel,
-  and with outputs of a few hundred kB (the figures, the animation) about a third of the page
-  loads hung at "Executing 1 of 2" (measured with Voila 0.5.13, nbclient 0.11, ipykernel 6.31
-  and 7.4); the explorer now sets its outputs instead of capturing them (see
+  and with outputs of a few hundred kB (the figures, the animation) a page load can hang at
+  "Executing 1 of 2"; the explorer sets its outputs instead of capturing them (see
   :mod:`~diffgesture_lite.explorer`), and the page still waits for its connection. A
   ``jslink`` between two hidden integers is the signal: the page's widget manager copies the
   source's value into the target when it creates the link, and the kernel answers that change

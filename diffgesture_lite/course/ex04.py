@@ -95,7 +95,7 @@ def _check_04_3(fn):
     x = ddpm_sample(lambda x, t: fn(x, t, 0.2, sch), sch, (64, N_POSES, 4), "naive",
                     generator=torch.Generator().manual_seed(0))
     ratio = float(tensor(x, "DDPM samples").std()) / 0.2
-    if not 0.9 < ratio < 1.1:   # measured 0.97 (500 discrete steps are close to exact, not exact)
+    if not 0.9 < ratio < 1.1:   # near 1, not 1: 500 discrete steps are close to exact, not exact
         raise AssertionError(f"DDPM-500 with your eps draws samples of std {0.2 * ratio:.3f}, expected about 0.2")
     return (f"Plain DDPM with it samples the data: std {0.2 * ratio:.3f} for data std 0.2 (an exact denoiser "
             "needs no stabilizer; exercise 05.4 builds on this).")
