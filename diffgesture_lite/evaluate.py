@@ -88,7 +88,10 @@ def sample_split(model, ds: SyntheticCoSpeech, audio=None, unconditional: bool =
 def make_scorer(test_ds: SyntheticCoSpeech, train_ds: SyntheticCoSpeech, ae, seed: int = 0):
     """``score(poses (W, 34, C), seconds=None) -> {FGD, BC, Diversity, acceleration, jerk}`` for
     clips generated for the windows of ``test_ds``. Onsets, real features and BC's normaliser
-    (from ``train_ds``) are computed once."""
+    (from ``train_ds``) are computed once. The poses are read in ``test_ds``'s space
+    (:meth:`SyntheticCoSpeech.dirs`): the ground truth, the oracles, and a model's samples when the
+    split is centred on the model's :meth:`~DiffGesture.pose_mean` (as :func:`sample_split` needs
+    anyway: its seed poses are the split's), where it is :meth:`DiffGesture.to_directions`."""
     sk = test_ds.skeleton
     mc = mean_angle_change(train_ds.dirs(train_ds.poses).numpy(), sk)
     onsets = audio_beats(test_ds.audio.numpy())
