@@ -22,9 +22,9 @@ import json
 from pathlib import Path
 
 from diffgesture_lite.evaluate import model_row
-from diffgesture_lite.resources import read_results
 
 from .runner import RESULTS as RESULTS_DIR
+from .runner import block_from
 
 RESULTS = RESULTS_DIR / "shipped_candidates.json"
 
@@ -62,12 +62,7 @@ def table(results: dict) -> str:
     return "\n".join(lines)
 
 
-def readme_table() -> str:
-    """The README's table (``<!-- candidates -->``), from the committed file."""
-    return table(read_results(RESULTS, "python -m benchmarks candidates --add ..."))
-
-
-README_BLOCKS = {"candidates": readme_table}
+README_BLOCKS = {"candidates": block_from(table, RESULTS, "python -m benchmarks candidates --add ...")}
 
 
 def add_arguments(p) -> None:

@@ -27,13 +27,12 @@ import time
 
 import torch
 
-from diffgesture_lite.data import SyntheticCoSpeech
-from diffgesture_lite.evaluate import make_scorer, sample_split
+from diffgesture_lite.evaluate import sample_split
 from diffgesture_lite.sampling import SamplingConfig
 
 from .report import fmt, row
 from .runner import Options
-from .shipped import trained_model_and_ae
+from .shipped import scored_test_split
 
 STEPS = (5, 10, 15, 20, 25)
 SEEDS = (0, 1)
@@ -55,15 +54,11 @@ def _pct(a: float, b: float) -> float:
 
 
 def run(opts: Options) -> dict:
-    loaded = trained_model_and_ae(opts)
+    loaded = scored_test_split(opts)
     if isinstance(loaded, dict):
         return loaded                                     # skipped: what is missing
-    model, which, ae, ae_path = loaded
+    model, which, ae_path, test, score = loaded
     T = model.schedule.num_steps
-    sk = model.cfg.skeleton
-    test = SyntheticCoSpeech("test", sk, n_talks=opts.pick(None, 1))
-    train = SyntheticCoSpeech("train", sk, n_talks=opts.pick(None, 4))
-    score = make_scorer(test, train, ae, seed=0)
     other_audio = torch.roll(test.audio, len(test) // 2, 0)   # another window's audio (another talk)
     steps, seeds = opts.pick(STEPS, (5, 20)), opts.pick(SEEDS, (0,))
     runs = _runs(T, steps)

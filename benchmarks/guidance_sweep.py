@@ -24,9 +24,9 @@ from diffgesture_lite.checkpoint import load_model
 from diffgesture_lite.data import SyntheticCoSpeech
 from diffgesture_lite.evaluate import make_scorer, sample_split
 from diffgesture_lite.metrics import load_feature_extractor
-from diffgesture_lite.resources import read_results
 
 from .runner import RESULTS as RESULTS_DIR
+from .runner import block_from
 
 RESULTS = RESULTS_DIR / "guidance_sweep.json"  # shipped: notebook 04 reads it
 GUIDANCE = (0.0, 1.0, 1.15, 1.5, 2.0, 3.0)
@@ -54,12 +54,7 @@ def table(results: dict) -> str:
     return "\n".join(lines)
 
 
-def readme_table() -> str:
-    """The README's table (``<!-- guidance -->``), from the committed results."""
-    return table(read_results(RESULTS, "python -m benchmarks guidance_sweep"))
-
-
-README_BLOCKS = {"guidance": readme_table}
+README_BLOCKS = {"guidance": block_from(table, RESULTS, "python -m benchmarks guidance_sweep")}
 
 
 def add_arguments(p) -> None:

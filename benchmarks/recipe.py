@@ -31,7 +31,7 @@ from diffgesture_lite.sampling import SamplingConfig
 from diffgesture_lite.train import RECIPES, train
 
 __all__ = ["VARIANTS", "RESULTS", "EVAL_SAMPLING", "variant", "run_one", "load_results", "results_table",
-           "readme_table", "add_arguments", "run", "README_BLOCKS"]
+           "add_arguments", "run", "README_BLOCKS"]
 
 RESULTS = Path(__file__).resolve().parent / "results" / "recipe.json"
 EVAL_SAMPLING = SamplingConfig()   # the defaults: DDPM-500, smooth (quadratic, t0 = 25), guidance 1.15
@@ -121,12 +121,7 @@ def load_results(path: str | Path | None = None) -> dict:
     return read_results(RESULTS if path is None else path, "python -m benchmarks recipe")
 
 
-def readme_table() -> str:
-    """The README's table (``<!-- recipe -->``), from the committed results."""
-    return results_table(load_results())
-
-
-README_BLOCKS = {"recipe": readme_table}
+README_BLOCKS = {"recipe": lambda: results_table(load_results())}    # the README's table, from the results
 
 
 def add_arguments(p) -> None:

@@ -39,8 +39,8 @@ from .report import benchmarks_block
 from .timing import machine_info, num_threads
 
 __all__ = ["ROOT", "RESULTS", "README", "Options", "options", "results_dir", "load", "benchmark_parser",
-           "results_path", "read_json", "write_json", "run_benchmark", "readme_blocks", "write_readme",
-           "stale_blocks"]
+           "results_path", "read_json", "write_json", "run_benchmark", "block_from", "readme_blocks",
+           "write_readme", "stale_blocks"]
 
 README = ROOT / "README.md"
 
@@ -164,6 +164,14 @@ def run_benchmark(name: str, opts: Options, out: str | Path | None = None) -> tu
                   "command": " ".join([Path(sys.executable).name, "-m", "benchmarks", *sys.argv[1:]]), **result}
     write_json(path, result)
     return result, path
+
+
+def block_from(render: Callable[[dict], str], path: Path, made_by: str) -> Callable[[], str]:
+    """A README block that ``render`` makes from the committed results at ``path`` (for a
+    module's ``README_BLOCKS``); a missing file says which command makes it."""
+    from diffgesture_lite.resources import read_results
+
+    return lambda: render(read_results(path, made_by))
 
 
 def readme_blocks(names: Iterable[str]) -> dict[str, Callable[[], str]]:

@@ -8,7 +8,7 @@ import torch
 
 from .runner import Options
 
-__all__ = ["checkpoint_path", "tiny_model", "trained_model_and_ae"]
+__all__ = ["checkpoint_path", "tiny_model", "trained_model_and_ae", "scored_test_split"]
 
 
 def checkpoint_path(opts: Options) -> Path:
@@ -50,3 +50,20 @@ def trained_model_and_ae(opts: Options):
         return skipped(f"{e} (or pass --ae)")
     model, which = tiny_model(opts, fresh_ok=False)
     return model, which, ae, ae_path
+
+
+def scored_test_split(opts: Options):
+    """``(model, description, ae_path, test, score)`` for a benchmark that samples the test split
+    with a trained model and scores it (:func:`diffgesture_lite.evaluate.make_scorer`; ``--quick``:
+    one test talk, 4 training talks for BC's normaliser), or the ``skipped`` result (a dict)."""
+    from diffgesture_lite.data import SyntheticCoSpeech
+    from diffgesture_lite.evaluate import make_scorer
+
+    loaded = trained_model_and_ae(opts)
+    if isinstance(loaded, dict):
+        return loaded
+    model, which, ae, ae_path = loaded
+    sk = model.cfg.skeleton
+    test = SyntheticCoSpeech("test", sk, n_talks=opts.pick(None, 1))
+    score = make_scorer(test, SyntheticCoSpeech("train", sk, n_talks=opts.pick(None, 4)), ae, seed=0)
+    return model, which, ae_path, test, score

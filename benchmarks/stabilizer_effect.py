@@ -21,13 +21,12 @@ import time
 
 import torch
 
-from diffgesture_lite.data import SyntheticCoSpeech
-from diffgesture_lite.evaluate import make_scorer, sample_split
+from diffgesture_lite.evaluate import sample_split
 from diffgesture_lite.sampling import SamplingConfig
 
 from .report import fmt, row
 from .runner import Options
-from .shipped import trained_model_and_ae
+from .shipped import scored_test_split
 
 SPEEDUP_TARGET = 8.0
 FGD_TARGET_PCT = 25.0
@@ -43,14 +42,10 @@ RUNS = {
 
 
 def run(opts: Options) -> dict:
-    loaded = trained_model_and_ae(opts)
+    loaded = scored_test_split(opts)
     if isinstance(loaded, dict):
         return loaded                                     # skipped: what is missing
-    model, which, ae, ae_path = loaded
-    sk = model.cfg.skeleton
-    test = SyntheticCoSpeech("test", sk, n_talks=opts.pick(None, 1))
-    train = SyntheticCoSpeech("train", sk, n_talks=opts.pick(None, 4))
-    score = make_scorer(test, train, ae, seed=0)
+    model, which, ae_path, test, score = loaded
 
     res = {"ground truth": score(test.poses)}
     for name, kw in RUNS.items():
