@@ -24,7 +24,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from .checks import TrainSetupError
+from .checks import SettingError, TrainSetupError, check_seed
 
 __all__ = ["init_distributed", "process_group", "shard_seed", "LossModule", "wrap", "running_stats",
            "average_running_stats", "reduce_loss_and_stop", "gather_generator_states"]
@@ -64,8 +64,18 @@ def process_group() -> tuple[int, int]:
 
 
 def shard_seed(seed: int, shard: int) -> int:
-    """The seed of shard ``shard``'s generator in a run seeded with ``seed`` (S > 1 shards)."""
-    return int(np.random.SeedSequence([int(seed), int(shard)]).generate_state(1)[0])
+    """The seed of shard ``shard``'s generator in a run seeded with ``seed`` (S > 1 shards).
+
+    ``seed`` is a generator seed of ``checks.RANGES["seed"]`` and ``shard`` an index >= 0; anything
+    else is a TrainSetupError (numpy's SeedSequence would refuse a negative one with a traceback).
+    """
+    try:
+        seed = check_seed(seed)
+    except SettingError as e:
+        raise TrainSetupError(str(e)) from None
+    if isinstance(shard, bool) or not isinstance(shard, (int, np.integer)) or shard < 0:
+        raise TrainSetupError(f"a shard is an index >= 0, got {shard!r}")
+    return int(np.random.SeedSequence([seed, int(shard)]).generate_state(1)[0])
 
 
 class LossModule(torch.nn.Module):

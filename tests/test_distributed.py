@@ -51,6 +51,11 @@ def test_shards_draw_from_their_own_generators():
     assert len(seeds) == 8                                            # distinct for every (seed, shard)
     a, b = (torch.Generator().manual_seed(shard_seed(0, j)) for j in (0, 1))
     assert not torch.equal(torch.randn(8, generator=a), torch.randn(8, generator=b))
+    assert shard_seed(2 ** 63 - 1, 3) >= 0                            # the largest seed a run takes
+    for seed, shard, match in ((-1, 0, "seed must be an integer >= 0"), (1.5, 0, "seed must be an integer"),
+                               (0, -1, "a shard is an index >= 0")):
+        with pytest.raises(TrainSetupError, match=match):
+            shard_seed(seed, shard)
 
 
 def test_a_global_batch_the_processes_do_not_divide_is_refused(monkeypatch):
