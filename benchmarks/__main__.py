@@ -76,6 +76,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = p.parse_args(argv)
     common = set(vars(_common(add_help=False).parse_args([])))
     args.extra = {k: v for k, v in vars(args).items() if k not in common}
+    args.command = " ".join(["python", "-m", "benchmarks", *argv])       # as the result records it
     if args.threads is not None and args.threads < 1:
         p.error("--threads must be >= 1")
     if args.out is not None and len(args.names) != 1:
@@ -144,7 +145,7 @@ def main(argv=None) -> int:
             print(f"== {name}{' (quick)' if opts.quick else ''}: {b.description}", flush=True)
             t = time.perf_counter()
             try:
-                result, path = runner.run_benchmark(name, opts, out=args.out)
+                result, path = runner.run_benchmark(name, opts, out=args.out, command=args.command)
             except Exception:  # report and go on with the others
                 traceback.print_exc()
                 failed.append(name)

@@ -135,8 +135,10 @@ def write_json(path: str | Path, result: dict) -> Path:
     return path
 
 
-def run_benchmark(name: str, opts: Options, out: str | Path | None = None) -> tuple[dict | None, Path | None]:
-    """Run one benchmark and write its JSON to ``out`` (default :func:`results_path`).
+def run_benchmark(name: str, opts: Options, out: str | Path | None = None, command: str | None = None
+                  ) -> tuple[dict | None, Path | None]:
+    """Run one benchmark and write its JSON to ``out`` (default :func:`results_path`); a suite
+    result records ``command`` (default: this process's command line).
 
     Returns ``(result, path)`` as written; ``(None, None)`` where ``run`` had nothing to record.
     """
@@ -161,7 +163,7 @@ def run_benchmark(name: str, opts: Options, out: str | Path | None = None) -> tu
         result = {"benchmark": name, "quick": opts.quick, "started": started,
                   "wall_seconds": round(time.perf_counter() - t, 2), "machine": machine,
                   "load_average_end": machine_info()["load_average"], "options": opts.record(),
-                  "command": " ".join([Path(sys.executable).name, "-m", "benchmarks", *sys.argv[1:]]), **result}
+                  "command": command or " ".join([Path(sys.executable).name, *sys.argv]), **result}
     write_json(path, result)
     return result, path
 

@@ -101,7 +101,8 @@ def test_a_quick_run_writes_its_json_and_leaves_the_readme(monkeypatch, tmp_path
     assert cli.main(["tiny", "--quick", "--readme", str(readme)]) == 0
     res = json.loads((tmp_path / "results" / "quick" / "tiny.json").read_text())
     assert res["benchmark"] == "tiny" and res["quick"] is True and res["settings"] == {"quick": True}
-    assert {"machine", "started", "wall_seconds", "options", "command"} <= set(res)
+    assert {"machine", "started", "wall_seconds", "options"} <= set(res)
+    assert res["command"] == f"python -m benchmarks tiny --quick --readme {readme}"
     assert readme.read_text() == before and not (tmp_path / "results" / "tiny.json").exists()
     assert cli.main(["tiny", "--no-readme", "--readme", str(readme)]) == 0
     assert json.loads((tmp_path / "results" / "tiny.json").read_text())["quick"] is False
