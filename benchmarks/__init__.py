@@ -34,12 +34,14 @@ def results_dir(quick: bool = False) -> Path:
 
 @dataclass(frozen=True)
 class Benchmark:
-    """One entry of :data:`REGISTRY`: what it measures, its kind (:data:`KINDS`) and roughly how
-    long a full run takes, in words (the measured times are in its JSON)."""
+    """One entry of :data:`REGISTRY`: what it measures, its kind (:data:`KINDS`), roughly how long
+    a full run takes, in words (the measured times are in its JSON), and whether ``--quick`` makes
+    it small (an experiment without a quick form is made small by its own options)."""
 
     description: str
     kind: str = "suite"
     takes: str = "minutes"
+    quick: bool = True
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -68,19 +70,19 @@ REGISTRY: dict[str, Benchmark] = {
     "explorer_latency": Benchmark("seconds the explorer app takes in headless Chromium to show its first page and "
                                   "to answer a setting change, and the demo's run time"),
     "ablations": Benchmark("Tables 2 and 3 of the supplementary at tiny scale: one training run per setting "
-                           "and seed (notebook 08)", "experiment", "hours"),
+                           "and seed (notebook 08)", "experiment", "hours", quick=False),
     "recipe": Benchmark("the recipe ablation: the paper's recipe, each of the course's changes, the course's "
-                        "(notebook 09)", "experiment", "hours"),
+                        "(notebook 09)", "experiment", "hours", quick=False),
     "diagnose": Benchmark("where a trained model's tremble comes from: per-t errors, jerk along a chain, "
-                          "noise switched off below t (notebook 09)", "experiment", "tens of minutes"),
+                          "noise switched off below t (notebook 09)", "experiment", "tens of minutes", quick=False),
     "guidance_sweep": Benchmark("classifier-free guidance scale against FGD, BC, Diversity and jitter, two "
-                                "seeds (notebook 04)", "experiment", "an hour"),
+                                "seeds (notebook 04)", "experiment", "tens of minutes", quick=False),
     "stabilizer_sweep": Benchmark("the stabilizer over t0 and ramps with the shipped model (notebook 05)",
-                                  "experiment", "tens of minutes"),
+                                  "experiment", "tens of minutes", quick=False),
     "ood_speech": Benchmark("BC own - other on espeak-ng speech the model never heard, and its oracle "
-                            "(--make: the material)", "experiment", "tens of minutes"),
+                            "(--make: the material)", "experiment", "tens of minutes", quick=False),
     "audio_robustness": Benchmark("the BC margin with the audio changed one way at a time (synthetic split)",
-                                  "experiment", "minutes"),
+                                  "experiment", "minutes", quick=False),
     "longseq_parallel": Benchmark("a 60 s talk in parallel windows against window after window: speed and seams",
                                   "experiment", "minutes"),
     "candidates": Benchmark("the checkpoints considered for the shipped model, gathered from their files (--add)",

@@ -37,7 +37,8 @@ def _common(add_help: bool) -> argparse.ArgumentParser:
                    help=f"benchmarks to run (default: the suite: {', '.join(BENCHMARKS)}); a benchmark's own "
                         "options go with it named alone")
     p.add_argument("--quick", action="store_true",
-                   help="small repeats and fewer steps, for a smoke test; JSON to results/quick/, README untouched")
+                   help="small repeats and fewer steps, for a smoke test (the suite, longseq_parallel, candidates); "
+                        "JSON to results/quick/, README untouched")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for every benchmark, overriding their own choice (default: torch's "
                         "default; data uses 1, paper_scale times 1 and 2)")
@@ -83,6 +84,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error("--out goes with one benchmark named")
     if args.check and not args.render:
         p.error("--check goes with --render")
+    slow = [n for n in args.names if not REGISTRY[n].quick]
+    if args.quick and not args.render and slow:
+        p.error(f"{', '.join(slow)}: no --quick form; make a run small with its own options "
+                "(python -m benchmarks NAME --help)")
     return args
 
 

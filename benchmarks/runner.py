@@ -146,6 +146,8 @@ def run_benchmark(name: str, opts: Options, out: str | Path | None = None, comma
     entry = REGISTRY[name]
     if entry.kind == "readme":
         raise ValueError(f"{name} measures nothing: it renders README blocks (python -m benchmarks --render {name})")
+    if opts.quick and not entry.quick:
+        raise ValueError(f"{name} has no --quick form; make a run small with its own options")
     path = Path(out) if out is not None else results_path(name, opts)
 
     def save(partial: dict) -> None:

@@ -178,12 +178,15 @@ def test_the_command_line_refuses_what_it_cannot_do(capsys):
     for argv, says in ((["data", "noise", "--steps", "5"], "go with that benchmark named alone"),
                        (["data", "noise", "--out", "x.json"], "--out goes with one benchmark"),
                        (["nope"], "unknown benchmark"), (["--check"], "--check goes with --render"),
-                       (["diagnose", "--name", "a/b"], "letters, digits"), (["data", "--threads", "0"], ">= 1")):
+                       (["diagnose", "--name", "a/b"], "letters, digits"), (["data", "--threads", "0"], ">= 1"),
+                       (["ablations", "--quick"], "ablations: no --quick form")):
         with pytest.raises(SystemExit):
             cli.parse_args(argv)
         assert says in capsys.readouterr().err, argv
-    args = cli.parse_args(["ablations", "--steps", "10", "--seeds", "3", "--quick"])
-    assert args.names == ["ablations"] and args.quick and args.extra == {"steps": 10, "seeds": [3], "only": None}
+    args = cli.parse_args(["ablations", "--steps", "10", "--seeds", "3"])
+    assert args.names == ["ablations"] and args.extra == {"steps": 10, "seeds": [3], "only": None}
+    with pytest.raises(ValueError, match="no --quick form"):
+        runner.run_benchmark("recipe", runner.options("recipe", quick=True))
 
 
 def test_list_says_kind_and_rough_time_of_every_benchmark(capsys):
