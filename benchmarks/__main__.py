@@ -37,8 +37,9 @@ def _common(add_help: bool) -> argparse.ArgumentParser:
                    help=f"benchmarks to run (default: the suite: {', '.join(BENCHMARKS)}); a benchmark's own "
                         "options go with it named alone")
     p.add_argument("--quick", action="store_true",
-                   help="small repeats and fewer steps, for a smoke test (the suite, longseq_parallel, candidates); "
-                        "JSON to results/quick/, README untouched")
+                   help="small repeats and fewer steps, for a smoke test (the suite, "
+                        + ", ".join(n for n, b in REGISTRY.items() if b.quick and b.kind == "experiment")
+                        + "); JSON to results/quick/, README untouched")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for every benchmark, overriding their own choice (default: torch's "
                         "default; data uses 1, paper_scale times 1 and 2)")
