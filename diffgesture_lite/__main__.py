@@ -328,8 +328,8 @@ def cmd_demo(args) -> dict:
     from .clip import FPS, SR
     from .data import make_talk
     from .evaluate import model_label
-    from .longseq import generate_windows
     from .explore import clip_metrics
+    from .longseq import generate_windows
     from .metrics import audio_beats, train_mean_change
     from .skeleton import animation_frames, dirs_to_joints, write_gif
 
