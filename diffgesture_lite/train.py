@@ -38,7 +38,6 @@ import contextlib
 import math
 import numbers
 import time
-import warnings
 from dataclasses import dataclass, field
 
 import torch
@@ -261,9 +260,6 @@ def train(model: DiffGesture, train_ds: SyntheticCoSpeech, val_ds: SyntheticCoSp
     """
     from tqdm.auto import tqdm
 
-    if set(renamed) == {"steps"}:   # the old name, while notebooks 06 and 08 still use it (issue 21)
-        warnings.warn("train(steps=...) is now train(train_steps=...)", FutureWarning, stacklevel=2)
-        train_steps = renamed.pop("steps")
     if renamed:   # a keyword train() does not take, maybe one it took before
         hints = [f"{k!r} is now {RENAMED[k]!r}" for k in sorted(renamed) if k in RENAMED]
         raise TypeError(f"train() got unexpected keyword argument(s) {sorted(renamed)}"

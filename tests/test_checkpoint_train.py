@@ -106,8 +106,8 @@ def test_training_time_budget_and_bad_arguments(small_data):
         train(m, tr, train_steps=1, max_seconds=0, progress=False)
     with pytest.raises(ValueError, match="pose_dim"):
         train(DiffGesture(preset("ted_expressive", hidden=64, depth=2, heads=4)), tr, train_steps=1, progress=False)
-    with pytest.warns(FutureWarning, match=r"train\(steps=...\) is now train\(train_steps=...\)"):
-        assert train(m, tr, steps=1, progress=False)["step"] == [1]       # the keyword's old name, for now
+    with pytest.raises(TypeError, match=r"\['steps'\] \('steps' is now 'train_steps'\)"):   # its old name
+        train(m, tr, steps=1, progress=False)
     with pytest.raises(TypeError, match=r"unexpected keyword argument\(s\) \['batch'\]$"):
         train(m, tr, batch=1, progress=False)
     with pytest.raises(ValueError, match="train_steps must be an integer >= 1"):
