@@ -354,7 +354,7 @@ def longseq_note() -> str:
         "Seams (jerk around a seam over jerk elsewhere, medians; the ground truth, which has no windows, "
         f"{d['ground_truth_seam_ratio']:.2f}): at DDPM-500 parallel is {word(p5, s5)} ({p5:.2f} against "
         f"{s5:.2f}), at DDIM-50 it is {word(p50, s50)} ({p50:.2f} against {s50:.2f}). So `generate` and the "
-        "explorer use parallel with DDPM and sequential with DDIM (`longseq.generate_windows`); `--windows` "
+        "explorer use parallel with DDPM and sequential with DDIM (`longseq.window_mode_for`); `--windows` "
         "overrides.")
 
 

@@ -299,7 +299,7 @@ def _generate(model, audio, sampling, windows: str = "sequential"):
 
 def cmd_generate(args) -> dict:
     from .clip import FPS
-    from .longseq import generate_windows, load_audio
+    from .longseq import load_audio, window_mode_for
     from .metrics import audio_beats
 
     out = Path(args.out)
@@ -310,7 +310,7 @@ def cmd_generate(args) -> dict:
     audio = _user_input("--audio", load_audio, args.audio)
     model = _load(args.model)
     sampling = _sampling(args, model)
-    windows = args.windows or generate_windows(sampling.sampler)
+    windows = args.windows or window_mode_for(sampling.sampler)
     dirs, seconds = _generate(model, audio, sampling, windows)
     sk = model.cfg.skeleton
     with _writing([out], args.overwrite) as (tmp,):
@@ -329,7 +329,7 @@ def cmd_demo(args) -> dict:
     from .data import make_talk
     from .evaluate import model_label
     from .explore import clip_metrics
-    from .longseq import generate_windows
+    from .longseq import window_mode_for
     from .metrics import audio_beats, train_mean_change
     from .skeleton import animation_frames, dirs_to_joints, write_gif
 
@@ -347,7 +347,7 @@ def cmd_demo(args) -> dict:
     sk = model.cfg.skeleton
     talk = make_talk(args.talk, "test", sk, seconds=args.seconds)   # its values were checked by argparse
     audio = talk.audio[: int(talk.seconds * SR)]
-    windows = generate_windows(sampling.sampler)            # as generate: DDPM's windows in one batch
+    windows = window_mode_for(sampling.sampler)             # as generate: DDPM's windows in one batch
     if "OMP_NUM_THREADS" not in os.environ:
         # one thread unless told otherwise: a second gains a little on an idle 2-core machine and
         # loses much on a busy one (threads that spin-wait for each other: 5x slower beside one

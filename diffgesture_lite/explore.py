@@ -68,7 +68,7 @@ def generate_clip(model, audio, seed_poses=None, sampling: SamplingConfig | None
     ``audio`` (S,) at 16 kHz: at most 36,267 samples give one 34-frame clip (zero-padded),
     longer audio goes through :func:`~diffgesture_lite.longseq.generate_long` (T = S / 16000 * 15
     frames), its windows in the command line's mode for the sampler
-    (:func:`~diffgesture_lite.longseq.generate_windows`: denoised together with DDPM, faster on a
+    (:func:`~diffgesture_lite.longseq.window_mode_for`: denoised together with DDPM, faster on a
     CPU than one window after another with seams no worse; one after another with DDIM, whose seams
     the parallel mode makes worse; ``benchmarks/longseq_parallel.py`` measures both).
     ``seed_poses`` (4, C), or one pose (C,), in model space seed the clip (default: the mean pose).
@@ -78,7 +78,7 @@ def generate_clip(model, audio, seed_poses=None, sampling: SamplingConfig | None
     (:meth:`DiffGesture.to_directions`), ``seconds`` the wall time of sampling. ``words`` (T,) and
     ``speaker`` are needed only by models with text / speaker context.
     """
-    from .longseq import generate_long, generate_windows
+    from .longseq import generate_long, window_mode_for
 
     s = model.resolve_sampling(sampling, **overrides)
     a = audio.detach().cpu().numpy() if isinstance(audio, torch.Tensor) else np.asarray(audio)
@@ -100,7 +100,7 @@ def generate_clip(model, audio, seed_poses=None, sampling: SamplingConfig | None
     else:
         poses = generate_long(model, a, seed_poses=seed_poses, words=words,
                               speaker=None if speaker is None else int(speaker), generator=g,
-                              sampling=s, windows=generate_windows(s.sampler))         # (T, C)
+                              sampling=s, windows=window_mode_for(s.sampler))         # (T, C)
     seconds = time.perf_counter() - t
     dirs = model.to_directions(poses)                                            # (T, C) unit
     return {"poses": poses.numpy(), "dirs": dirs.numpy(), "seconds": seconds}

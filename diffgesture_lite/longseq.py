@@ -25,7 +25,7 @@ long talk, speed and seam ratios per sampler, with the shipped tiny model and th
 network; its numbers are in ``benchmarks/results/longseq_parallel.json`` (and the README's
 long-talk note). After them the command line's ``generate`` and the explorer use ``"parallel"``
 with DDPM, where it is faster with seams no worse, and ``"sequential"`` with DDIM, whose seams it
-makes worse (:func:`generate_windows`, :data:`GENERATE_WINDOWS`; DPM-Solver++ takes DDIM's mode
+makes worse (:func:`window_mode_for`, :data:`GENERATE_WINDOWS`; DPM-Solver++ takes DDIM's mode
 unmeasured, being the other few-step sampler, and a sampler the table does not name takes the
 paper's); the function's default stays the paper's ``"sequential"``.
 
@@ -47,7 +47,7 @@ from .clip import AUDIO_LEN, FPS, N_POSES, N_PRE_POSES, SR
 from .sampling import SAMPLERS, SamplingConfig
 
 __all__ = ["load_audio", "check_audio", "AUDIO_EXPECTED", "generate_long", "seam_jerk", "window_starts", "check_windows",
-           "LONG_STRIDE", "WINDOW_MODES", "GENERATE_WINDOWS", "PARALLEL_WINDOW_BATCH", "generate_windows"]
+           "LONG_STRIDE", "WINDOW_MODES", "GENERATE_WINDOWS", "PARALLEL_WINDOW_BATCH", "window_mode_for"]
 
 LONG_STRIDE = 30
 WINDOW_MODES = ("sequential", "parallel")
@@ -59,7 +59,7 @@ GENERATE_WINDOWS = {"ddpm": "parallel", "ddim": "sequential",
 PARALLEL_WINDOW_BATCH = 16   # windows per denoiser call in parallel mode (32 rows with guidance)
 
 
-def generate_windows(sampler: str) -> str:
+def window_mode_for(sampler: str) -> str:
     """The window mode ``generate`` and the explorer use with ``sampler`` (a name in
     :data:`~diffgesture_lite.sampling.SAMPLERS`): :data:`GENERATE_WINDOWS`'s, else ``"sequential"``."""
     if not isinstance(sampler, str) or sampler not in SAMPLERS:

@@ -8,7 +8,7 @@ from diffgesture_lite.__main__ import _sampling, build_parser
 from diffgesture_lite.clip import SR
 from diffgesture_lite.data import make_talk
 from diffgesture_lite.diffusion import VarianceSchedule, ddim_sample, ddim_timesteps, dpmpp_sample
-from diffgesture_lite.longseq import generate_long, generate_windows
+from diffgesture_lite.longseq import generate_long, window_mode_for
 from diffgesture_lite.sampling import SamplingConfig
 
 T50 = 50  # the tiny50 fixture's diffusion steps
@@ -182,7 +182,7 @@ def test_long_sequences(tiny50, windows):
     audio = make_talk(1, "test", seconds=6.0).audio[: 5 * SR]          # 5 s: 75 frames, three windows
     out = generate_long(tiny50, audio, sampler="dpmpp", dpmpp_steps=3, windows=windows)
     assert out.shape == (75, 27) and torch.isfinite(out).all()
-    assert generate_windows("dpmpp") == "sequential"
+    assert window_mode_for("dpmpp") == "sequential"
 
 
 def test_cli_option():

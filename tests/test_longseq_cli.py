@@ -165,11 +165,11 @@ def test_cli_window_mode_follows_the_sampler(monkeypatch, tmp_path, speech_wav):
     """generate: parallel windows with DDPM, sequential with DDIM (where parallel seams are worse,
     benchmarks/longseq_parallel.py), unless --windows says otherwise."""
     import diffgesture_lite.longseq as longseq
-    from diffgesture_lite.longseq import generate_windows
+    from diffgesture_lite.longseq import window_mode_for
 
-    assert generate_windows("ddpm") == "parallel" and generate_windows("ddim") == "sequential"
+    assert window_mode_for("ddpm") == "parallel" and window_mode_for("ddim") == "sequential"
     with pytest.raises(ValueError, match="sampler must be one of"):
-        generate_windows("euler")
+        window_mode_for("euler")
     used = []
 
     def recording(model, audio, sampling=None, windows="sequential", **kw):

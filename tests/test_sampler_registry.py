@@ -16,7 +16,7 @@ from diffgesture_lite.diffusion import (
     ddpm_sample,
     dpmpp_sample,
 )
-from diffgesture_lite.longseq import generate_long, generate_windows
+from diffgesture_lite.longseq import generate_long, window_mode_for
 from diffgesture_lite.sampling import SAMPLERS, Sampler, SamplingConfig, SettingError
 
 T = 20
@@ -107,7 +107,7 @@ def test_a_third_sampler_is_one_registry_entry(monkeypatch, sched):
     out = model.sample(seed_poses, audio, sampler="halfway")
     assert out.shape == (2, 34, 27) and calls == ["halfway"]
     talk = make_talk(0, "test", seconds=5.0).audio[: 5 * SR]
-    assert generate_windows("halfway") == "sequential"          # the paper's mode: GENERATE_WINDOWS is unmeasured
+    assert window_mode_for("halfway") == "sequential"           # the paper's mode: GENERATE_WINDOWS is unmeasured
     for windows in ("sequential", "parallel"):
         assert generate_long(model, talk, sampler="halfway", windows=windows).shape == (75, 27)
     assert calls == ["halfway"] * 5                            # 3 sequential windows, 1 parallel batch
@@ -121,7 +121,7 @@ def test_unknown_sampler_is_refused():
     with pytest.raises(SettingError, match="unknown sampler"):
         SamplingConfig(sampler=["ddpm"])
     with pytest.raises(ValueError, match="sampler must be one of"):
-        generate_windows("euler")
+        window_mode_for("euler")
 
 
 # ----------------------------------------------------------------------------------------------
