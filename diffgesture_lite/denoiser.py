@@ -19,13 +19,13 @@ of geometric frequencies and through a small MLP.
 ``ModelConfig.backbone`` names one, and its class builds the network (:func:`build_denoiser`),
 checks the sizes it needs (``check_config``) and counts its parameters by arithmetic alone
 (``count_parameters``, for :attr:`ModelConfig.n_parameters`); the command line's ``--backbone``
-choices are its names.
+choices are its names. Every ``cfg`` here is a :class:`~diffgesture_lite.config.ModelConfig`
+(config imports this module for BACKBONES, so this module does not import config).
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
@@ -33,9 +33,6 @@ from timm.models.vision_transformer import Block
 from torch import nn
 
 from .checks import Registry
-
-if TYPE_CHECKING:   # config imports this module (for BACKBONES); the config is only annotated here
-    from .config import ModelConfig
 
 __all__ = ["time_embedding", "sinusoidal_features", "TimeEmbedding", "denoiser_input", "GestureTransformer", "GRUDenoiser", "ConvDenoiser",
            "BACKBONES", "build_denoiser"]
@@ -60,7 +57,7 @@ class TimeEmbedding(nn.Module):
 
     N_FEATURES = 64
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg):
         super().__init__()
         self.kind = cfg.time_embedding
         if self.kind == "sinusoidal":
@@ -96,7 +93,7 @@ def _n_linear(i: int, o: int) -> int:
     return i * o + o
 
 
-def _n_head(cfg: ModelConfig) -> int:
+def _n_head(cfg) -> int:
     return _n_linear(cfg.hidden, cfg.hidden // 2) + _n_linear(cfg.hidden // 2, cfg.pose_dim)
 
 
@@ -104,17 +101,17 @@ class _Denoiser(nn.Module):
     """What every backbone shares: the config, the time embedding, the checked per-frame input;
     each backbone adds its network, its own size checks and its parameter count."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg):
         super().__init__()
         self.cfg = cfg
         self.time_embed = TimeEmbedding(cfg)
 
     @classmethod
-    def check_config(cls, cfg: ModelConfig) -> None:
+    def check_config(cls, cfg) -> None:
         """A ValueError if ``cfg``'s sizes cannot make this backbone (called by ModelConfig)."""
 
     @classmethod
-    def count_parameters(cls, cfg: ModelConfig) -> int:
+    def count_parameters(cls, cfg) -> int:
         """The parameters of this backbone and its head for ``cfg``, by arithmetic on the sizes
         (the time embedding and the context encoders are counted by ModelConfig.n_parameters)."""
         raise NotImplementedError
@@ -145,7 +142,7 @@ class GestureTransformer(_Denoiser):
     authors' network exactly. The activation has no parameters, so the count is the same.
     """
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg):
         super().__init__(cfg)
         H = cfg.hidden
         self.embed = nn.Linear(cfg.dim_input, H)
@@ -189,7 +186,7 @@ class GRUDenoiser(_Denoiser):
     The two directions' outputs are summed (as Yoon et al. do), then the same 2-layer MLP head.
     """
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg):
         super().__init__(cfg)
         self.gru = nn.GRU(cfg.dim_input, cfg.hidden, num_layers=cfg.gru_layers, batch_first=True,
                           bidirectional=True)
@@ -215,7 +212,7 @@ class ConvDenoiser(_Denoiser):
     """Table 3's 1D-Conv network: Conv + BN + ReLU blocks that down-sample time twice
     (34 -> 17 -> 9) and up-sample back with skip connections (a small 1-D U-Net)."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg):
         super().__init__(cfg)
         H = cfg.hidden
         self.inp = _conv_block(cfg.dim_input, H)
@@ -251,6 +248,6 @@ BACKBONES: Registry = Registry("backbone", {"transformer": GestureTransformer, "
                                             "conv": ConvDenoiser})
 
 
-def build_denoiser(cfg: ModelConfig) -> _Denoiser:
+def build_denoiser(cfg) -> _Denoiser:
     """The denoiser of the backbone ``cfg.backbone`` names in :data:`BACKBONES`."""
     return BACKBONES.lookup(cfg.backbone)(cfg)
