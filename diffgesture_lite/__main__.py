@@ -350,11 +350,10 @@ def cmd_demo(args) -> dict:
     windows = window_mode_for(sampling.sampler)             # as generate: DDPM's windows in one batch
     if "OMP_NUM_THREADS" not in os.environ:
         # one thread unless told otherwise: a second gains a little on an idle 2-core machine and
-        # loses much on a busy one (threads that spin-wait for each other: 5x slower beside one
-        # other busy process, measured)
+        # loses much on a busy one (threads that spin-wait for each other)
         torch.set_num_threads(1)
     T_steps = model.schedule.num_steps
-    print(f"demo: test talk {args.talk}, {talk.seconds:g} s; sampling its gestures with the shipped tiny model "
+    print(f"demo: test talk {args.talk}, {talk.seconds:g} s; sampling its gestures with {model_label(model)} "
           f"({sampling.describe(T_steps)}, {windows} windows) ...", flush=True)
     dirs, seconds = _generate(model, audio, sampling, windows)
     T = len(dirs)

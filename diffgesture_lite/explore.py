@@ -30,7 +30,7 @@ from .skeleton import Skeleton, dirs_to_joints, get_skeleton
 from .stabilizer import NoiseStrategy, Smooth
 from .upload import fit_clip
 
-__all__ = ["model_mean_dir", "generate_clip", "clip_metrics", "noise_correlation", "CorrelationPlot",
+__all__ = ["generate_clip", "clip_metrics", "noise_correlation", "CorrelationPlot",
            "noise_correlation_figure", "StillFrames", "render_clip", "figure_png", "animation_html", "animation_gif",
            "gif_html"]
 
@@ -38,15 +38,6 @@ __all__ = ["model_mean_dir", "generate_clip", "clip_metrics", "noise_correlation
 # ----------------------------------------------------------------------------------------------
 # generation and metrics
 # ----------------------------------------------------------------------------------------------
-
-
-def model_mean_dir(model) -> torch.Tensor:
-    """The mean direction vector (pose_dim,) the model's poses are centred on, on the CPU:
-    :meth:`DiffGesture.pose_mean` (a loaded checkpoint carries it; a fresh model uses the training
-    split's). The explorer centres its test split on it, so that the split's seed poses live in
-    the space :meth:`DiffGesture.to_directions` maps back.
-    """
-    return model.pose_mean().detach().float().cpu()
 
 
 def _seed_poses(model, seed_poses) -> torch.Tensor:

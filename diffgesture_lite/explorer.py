@@ -59,7 +59,6 @@ from .explore import (
     figure_png,
     generate_clip,
     gif_html,
-    model_mean_dir,
     noise_correlation,
     noise_correlation_figure,
     render_clip,
@@ -73,8 +72,8 @@ from .upload import decode_upload, fit_clip, upload_entry
 __all__ = ["SAMPLING_SETTINGS", "UI_DEFAULTS", "default_settings", "Explorer", "build_explorer", "display_output",
            # the plain functions the widget calls, re-exported for the notebook
            "train_mean_change", "generate_clip", "clip_metrics", "noise_correlation", "noise_correlation_figure",
-           "render_clip", "animation_html", "animation_gif", "gif_html", "figure_png", "fit_clip", "decode_upload",
-           "model_mean_dir"]
+           "render_clip", "animation_html", "animation_gif", "gif_html", "figure_png", "fit_clip", "decode_upload"]
+
 
 SAMPLING_SETTINGS = SamplingConfig.field_names()   # one control per SamplingConfig field
 # the UI's own settings: where the audio comes from and what to show
@@ -107,8 +106,9 @@ class Explorer:
         self.model.eval()
         sk = self.model.cfg.skeleton
         self.skeleton = get_skeleton(sk)
-        self.test = SyntheticCoSpeech("test", sk, mean_dir=model_mean_dir(self.model)) if test_split is None \
-            else test_split
+        # centred on the model's pose mean: the split's seed poses live where to_directions maps back
+        self.test = SyntheticCoSpeech("test", sk, mean_dir=self.model.pose_mean().detach().float().cpu()) \
+            if test_split is None else test_split
         if self.test.skeleton.name != self.skeleton.name:
             raise ValueError(f"test split skeleton {self.test.skeleton.name} != model's {self.skeleton.name}")
         self.mean_change = train_mean_change(sk) if mean_change is None else np.asarray(mean_change)
@@ -220,16 +220,11 @@ class Explorer:
         used = result["noise_steps"]
         corr = result["strategy"].correlation()
         n_corr = int((corr[used] > 0).sum()) if len(used) else 0
-        sampler = {"ddpm": "DDPM (all T steps)", "ddim": f"DDIM {s['ddim_steps']} steps, eta {s['eta']:g}",
-                   "dpmpp": f"DPM-Solver++ {s['dpmpp_steps']} steps"}[s["sampler"]]
+        sampler = SAMPLERS[s["sampler"]].title(result["sampling"])
         rows = "".join(
             f"<tr><td>{html.escape(k)}</td><td>{v['bc']:.3f}</td><td>{v['n_motion_beats']}</td>"
             f"<td>{v['acceleration']:.2f}</td><td>{v['jerk']:.1f}</td></tr>" for k, v in m.items())
-        note = ""
-        if s["sampler"] == "ddim" and s["eta"] == 0:
-            note = "<br><i>eta = 0: deterministic DDIM draws no noise, so the strategy has no effect.</i>"
-        elif s["sampler"] == "dpmpp":
-            note = "<br><i>DPM-Solver++ is deterministic: it draws no noise, so the strategy has no effect.</i>"
+        note = "" if len(used) else f"<br><i>{html.escape(sampler)} draws no noise, so the strategy has no effect.</i>"
         return (f"<b>{html.escape(result['label'])}</b>: {html.escape(repr(result['strategy']))}"
                 f", guidance {float(s['guidance']):g}, {sampler}, seed {s['seed']}; "
                 f"sampled in {result['seconds']:.2f} s. Noise drawn at {len(used)} steps, "
@@ -383,11 +378,9 @@ class Explorer:
         }
 
         def enable(_=None):
-            uses, ddim = STRATEGIES[c["strategy"].value].uses, c["sampler"].value == "ddim"
-            c["ramp"].disabled = "ramp" not in uses
-            c["t0"].disabled = "t0" not in uses
-            c["ddim_steps"].disabled = c["eta"].disabled = not ddim
-            c["dpmpp_steps"].disabled = c["sampler"].value != "dpmpp"
+            uses = STRATEGIES[c["strategy"].value].uses + SAMPLERS[c["sampler"].value].uses
+            for k in {"ramp", "t0"}.union(*(entry.uses for entry in SAMPLERS.values())):
+                c[k].disabled = k not in uses
             c["window"].disabled = c["source"].value != "test"
             c["long_audio"].disabled = c["source"].value != "upload"
 

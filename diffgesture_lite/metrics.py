@@ -223,7 +223,7 @@ def _train_mean_change(skeleton_name: str, seed: int) -> np.ndarray:
     from .data import DEFAULT_TALKS, STRIDE, make_talk, train_mean_dir
 
     # the windows of SyntheticCoSpeech("train") as its .dirs(.poses) gives them, without their
-    # audio (the motion of a talk does not depend on it): 50x faster than building the split
+    # audio (the motion of a talk does not depend on it), which is the slow part of building the split
     sk = get_skeleton(skeleton_name)
     mean = train_mean_dir(sk, seed)                                              # (C,)
     windows = []

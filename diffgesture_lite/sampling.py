@@ -229,10 +229,11 @@ class SamplingConfig:
         if entry.deterministic:
             return f"{sampler}{guidance}"
         s = self.strategy.name if isinstance(self.strategy, NoiseStrategy) else self.strategy
+        uses = type(self.strategy).uses if isinstance(self.strategy, NoiseStrategy) else STRATEGIES[s].uses
         ramp = check_ramp(self.ramp)[0]
-        if s == "smooth" and ramp != AUTHORS_RAMP:
-            s = f"smooth ({ramp})"
-        t0 = f" t0={self.t0}" if s.split()[0] in ("smooth", "thresholding") and self.t0 is not None else ""
+        if "ramp" in uses and ramp != AUTHORS_RAMP:
+            s = f"{s} ({ramp})"
+        t0 = f" t0={self.t0}" if "t0" in uses and self.t0 is not None else ""
         return f"{sampler}, {s}{t0}{guidance}"
 
 
@@ -254,6 +255,9 @@ class Sampler:
                      sampler do not fit a model of T = ``num_steps`` steps (:meth:`SamplingConfig.resolve`)
     ``noise_steps``  ``(cfg, num_steps)`` -> the t at which noise z(t) is drawn (:meth:`SamplingConfig.noise_steps`)
     ``label``        ``(cfg, num_steps)`` -> the sampler's part of :meth:`SamplingConfig.describe`
+    ``title``        ``(cfg)`` -> the sampler in words, for people (the explorer's summary)
+    ``uses``         the :class:`SamplingConfig` fields of this sampler alone (the explorer
+                     enables their controls only for it)
     ``deterministic`` no noise z(t) at all: the strategy has nothing to shape (``describe`` names none)
     """
 
@@ -261,6 +265,8 @@ class Sampler:
     check: Callable[[SamplingConfig, int], Any]
     noise_steps: Callable[[SamplingConfig, int], list[int]]
     label: Callable[[SamplingConfig, int], str]
+    title: Callable[[SamplingConfig], str]
+    uses: tuple[str, ...] = ()
     deterministic: bool = False
 
     def __call__(self, eps_fn: EpsFn, schedule: VarianceSchedule, shape, cfg: SamplingConfig, **kw):
@@ -284,13 +290,15 @@ SAMPLERS: Registry = Registry("sampler", {
     # the paper's: all T steps, noise z(t) at t = T..2 (sigma_1 = 0)
     "ddpm": Sampler(run=_run_ddpm, check=lambda cfg, T: None,
                     noise_steps=lambda cfg, T: list(range(T, 1, -1)),
-                    label=lambda cfg, T: f"ddpm-{T}"),
+                    label=lambda cfg, T: f"ddpm-{T}", title=lambda cfg: "DDPM (all T steps)"),
     # DDIM's timesteps but the last, and no noise at all with eta = 0
     "ddim": Sampler(run=_run_ddim, check=lambda cfg, T: check_ddim_steps(cfg.ddim_steps, T),
                     noise_steps=lambda cfg, T: [] if cfg.eta == 0 else ddim_timesteps(T, cfg.ddim_steps)[:-1],
-                    label=lambda cfg, T: f"ddim-{cfg.ddim_steps} (eta {cfg.eta:g})"),
+                    label=lambda cfg, T: f"ddim-{cfg.ddim_steps} (eta {cfg.eta:g})",
+                    title=lambda cfg: f"DDIM {cfg.ddim_steps} steps, eta {cfg.eta:g}", uses=("ddim_steps", "eta")),
     # DPM-Solver++(2M): the probability-flow ODE, no noise
     "dpmpp": Sampler(run=_run_dpmpp, check=lambda cfg, T: check_dpmpp_steps(cfg.dpmpp_steps, T),
                      noise_steps=lambda cfg, T: [], label=lambda cfg, T: f"dpmpp-{cfg.dpmpp_steps} (deterministic)",
+                     title=lambda cfg: f"DPM-Solver++ {cfg.dpmpp_steps} steps", uses=("dpmpp_steps",),
                      deterministic=True),
 })

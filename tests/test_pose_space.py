@@ -27,7 +27,6 @@ def test_a_fresh_model_is_centred_on_the_training_mean():
     fresh = _model()
     assert not fresh.has_pose_statistics() and torch.all(fresh.mean_dir == 0)     # the buffer stays unset
     torch.testing.assert_close(fresh.pose_mean(), train_mean_dir("ted_gesture"), rtol=0, atol=0)
-    torch.testing.assert_close(E.model_mean_dir(fresh), train_mean_dir("ted_gesture"), rtol=0, atol=0)
     poses = 0.1 * torch.randn(5, 27, generator=torch.Generator().manual_seed(1))
     torch.testing.assert_close(fresh.to_directions(poses), normalize_dirs(poses + train_mean_dir(), "ted_gesture"))
 
@@ -37,7 +36,6 @@ def test_a_set_mean_is_the_models():
     m = _model(mean)
     assert m.has_pose_statistics()
     torch.testing.assert_close(m.pose_mean(), mean, rtol=0, atol=0)
-    torch.testing.assert_close(E.model_mean_dir(m), mean, rtol=0, atol=0)
     poses = 0.1 * torch.randn(2, 34, 27, generator=torch.Generator().manual_seed(2))
     torch.testing.assert_close(m.to_directions(poses), normalize_dirs(poses + mean, "ted_gesture"))
     with pytest.raises(ValueError, match=r"poses must be \(\.\.\., 27\)"):
@@ -65,3 +63,10 @@ def test_cli_generate_maps_back_through_to_directions(monkeypatch):
         dirs, _ = _generate(m, np.zeros(SR, np.float32), None)
         np.testing.assert_allclose(dirs, m.to_directions(poses).numpy(), rtol=0, atol=0)
         assert np.abs(dirs - normalize_dirs(poses, "ted_gesture").numpy()).max() > 0.1   # the mean is added
+
+
+def test_the_explorer_centres_its_test_split_on_the_models_mean():
+    from diffgesture_lite.explorer import Explorer
+
+    fresh = _model()
+    torch.testing.assert_close(Explorer(fresh).test.mean_dir, train_mean_dir("ted_gesture"), rtol=0, atol=0)

@@ -96,7 +96,8 @@ def test_a_third_sampler_is_one_registry_entry(monkeypatch, sched):
             raise SettingError("halfway needs T >= 2")
 
     monkeypatch.setitem(SAMPLERS, "halfway", Sampler(run=run_halfway, check=check, noise_steps=lambda cfg, T: [],
-                                                     label=lambda cfg, T: f"halfway-{T // 2}", deterministic=True))
+                                                     label=lambda cfg, T: f"halfway-{T // 2}",
+                                                     title=lambda cfg: "halfway down the chain", deterministic=True))
     cfg = SamplingConfig(sampler="halfway").resolve(T, 1.15)
     assert cfg.describe(T) == "halfway-10, guidance 1.15" and cfg.noise_steps(T) == []
     with pytest.raises(SettingError, match="T >= 2"):
