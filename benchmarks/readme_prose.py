@@ -22,7 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from diffgesture_lite.data import FPS, N_POSES, STRIDE
-from diffgesture_lite.evaluate import OTHER_ORACLE, WORDLESS_ORACLE, model_row
+from diffgesture_lite.evaluate import (
+    OTHER_ORACLE,
+    WORDLESS_ORACLE,
+    model_label,
+    model_row,
+    results_table,
+)
 from diffgesture_lite.resources import asset_path
 
 from .ablations import seed_values
@@ -373,7 +379,19 @@ def missed_note() -> str:
         f"{100 * b1['stand_in_fraction']:.1f}%; at batch 32 the overhead is {100 * b32['overhead_fraction']:.1f}%.")
 
 
+def results() -> str:
+    """The README's results table: ``eval_tiny.json``, the shipped model's evaluation (``evaluate
+    --out benchmarks/results/eval_tiny.json``), its model's row named as :func:`evaluate.model_label`
+    names the shipped model (the committed file predates rows named for their model)."""
+    from diffgesture_lite.checkpoint import load_model
+
+    result = _results("eval_tiny.json")
+    name, shipped = model_row(result)[0], model_label(load_model())
+    return results_table({"rows": {shipped if k == name else k: v for k, v in result["rows"].items()}})
+
+
 README_BLOCKS: dict[str, Callable[[], str]] = {
+    "results": results,
     "guidance_note": guidance_note,
     "recipe_intro": recipe_intro,
     "candidates_note": candidates_note,
