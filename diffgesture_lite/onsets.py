@@ -2,9 +2,8 @@
 
 BC (:func:`~diffgesture_lite.metrics.beat_consistency`) scores motion beats against the audio's
 onsets, which the authors detect with librosa. librosa's detector compiles numba code the first
-time a process imports ``librosa.core`` or ``librosa.util`` (16 s on 2 cores, 40 s under load, in
-a fresh environment; numba caches it beside librosa's sources only where that folder can be
-written). The same computation in numpy and scipy needs no compilation, so the demo and the
+time a process imports ``librosa.core`` or ``librosa.util`` in a fresh environment (numba caches
+it beside librosa's sources only where that folder can be written). The same computation in numpy and scipy needs no compilation, so the demo and the
 explorer's first answer do not wait for it. ``tests/test_onsets.py`` checks that the onsets are
 librosa's, frame for frame, and that each step equals librosa's own function.
 
