@@ -14,6 +14,7 @@ dependencies:
   - safetensors>=0.4
   - tqdm>=4.65
   - pytest>=7.4
+  - pytest-xdist>=3.5
   - nbmake>=1.5
   - jupyterlab>=4.0
   - ipykernel>=6.25

@@ -1,10 +1,11 @@
 """notebooks: wall time of each notebook under nbmake (budget 90 s each) and of the whole test run
 (budget 8 minutes on 2 cores).
 
-Each notebook runs as ``python -m pytest notebooks/NN_x.ipynb -p no:cacheprovider`` in its own
-subprocess (pyproject's addopts add ``--nbmake``); the time includes starting Python and the
-kernel, as a CI job pays it. A full run then times the whole ``python -m pytest`` (tests/ and
-every notebook) the same way. On a machine with more than 2 CPUs the subprocesses are pinned to
+Each notebook runs as ``python -m pytest notebooks/NN_x.ipynb -n 0 -p no:cacheprovider`` in its
+own subprocess (pyproject's addopts add ``--nbmake``; ``-n 0``: one process, the kernel on the
+threads a student's has); the time includes starting Python and the kernel, as a CI job pays it.
+A full run then times the whole ``python -m pytest`` (tests/ and every notebook, on the two
+workers of pyproject's addopts) the same way. On a machine with more than 2 CPUs the subprocesses are pinned to
 2 of them (``taskset``) to match the budget's machine. With ``--quick`` only the first notebook
 runs and the whole-suite run is skipped.
 """
@@ -66,7 +67,7 @@ def run(opts: Options) -> dict:
         raise RuntimeError(f"notebooks listed in benchmarks.report.COURSE but not found: {missing}")
     if opts.quick:
         notebooks = notebooks[:1]
-    per = {nb.name: _pytest(f"notebooks/{nb.name}", timeout=600) for nb in notebooks}
+    per = {nb.name: _pytest(f"notebooks/{nb.name}", "-n", "0", timeout=600) for nb in notebooks}
     rows = []
     for name, r in per.items():
         rows.append(row(name, r["seconds"], "s", target=("<=", NOTEBOOK_BUDGET_S),

@@ -1,8 +1,15 @@
 """Shared fixtures. Matplotlib is forced onto the headless Agg backend before anything draws."""
 
+import os
+
 import matplotlib
 
 matplotlib.use("Agg")
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # two workers share the 2 cores: the notebooks' kernels (children of a worker) take one
+    # OpenMP thread each, as the tests do below, unless the user says otherwise
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
