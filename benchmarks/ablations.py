@@ -24,9 +24,10 @@ from diffgesture_lite.data import SyntheticCoSpeech
 from diffgesture_lite.evaluate import evaluate, model_row
 from diffgesture_lite.metrics import load_feature_extractor
 from diffgesture_lite.model import DiffGesture
-from diffgesture_lite.resources import read_results
 from diffgesture_lite.sampling import SamplingConfig
 from diffgesture_lite.train import RECIPES, train
+
+from .runner import read_results
 
 __all__ = ["summarise", "seed_values", "seed_margin", "TRAIN_TALKS", "METRICS", "CONTEXTS", "TABLE3_BACKBONES", "PAPER_TABLE2", "PAPER_TABLE3",
            "RESULTS", "run_name", "config_for", "run_one", "runs", "load_results", "add_arguments", "run",

@@ -26,9 +26,10 @@ from diffgesture_lite.data import SyntheticCoSpeech
 from diffgesture_lite.evaluate import make_scorer, sample_split
 from diffgesture_lite.metrics import load_feature_extractor
 from diffgesture_lite.model import DiffGesture
-from diffgesture_lite.resources import read_results
 from diffgesture_lite.sampling import SamplingConfig
 from diffgesture_lite.train import RECIPES, train
+
+from .runner import read_results
 
 __all__ = ["VARIANTS", "RESULTS", "EVAL_SAMPLING", "variant", "run_one", "load_results", "results_table",
            "add_arguments", "run", "README_BLOCKS"]

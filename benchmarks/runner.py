@@ -173,9 +173,15 @@ def run_benchmark(name: str, opts: Options, out: str | Path | None = None, comma
 def block_from(render: Callable[[dict], str], path: Path, made_by: str) -> Callable[[], str]:
     """A README block that ``render`` makes from the committed results at ``path`` (for a
     module's ``README_BLOCKS``); a missing file says which command makes it."""
-    from diffgesture_lite.resources import read_results
-
     return lambda: render(read_results(path, made_by))
+
+
+def read_results(path: str | Path, made_by: str) -> dict:
+    """A committed results JSON file, or a FileNotFoundError that says which command makes it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no results at {path}: run `{made_by}`")
+    return json.loads(path.read_text())
 
 
 def readme_blocks(names: Iterable[str]) -> dict[str, Callable[[], str]]:

@@ -18,11 +18,10 @@ unpacks), and the checkpoint loaders read folders and several files side by side
 
 from __future__ import annotations
 
-import json
 from importlib.resources import files
 from pathlib import Path
 
-__all__ = ["package_path", "asset_path", "repo_path", "results_path", "benchmark_module", "read_results", "DEFAULT_MODEL_PATH", "DEFAULT_AE_PATH",
+__all__ = ["package_path", "asset_path", "repo_path", "results_path", "benchmark_module", "DEFAULT_MODEL_PATH", "DEFAULT_AE_PATH",
            "PAPER_RECIPE_MODEL_PATH"]
 
 
@@ -78,14 +77,6 @@ def benchmark_module(name: str):
     elif Path(str(loaded.__file__)).resolve().parent != folder.resolve():
         raise ImportError(f"a package named benchmarks is already imported from {loaded.__file__}, not {folder}")
     return importlib.import_module(f"benchmarks.{name}")
-
-
-def read_results(path: str | Path, made_by: str) -> dict:
-    """A committed results JSON file, or a FileNotFoundError that says which command makes it."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no results at {path}: run `{made_by}`")
-    return json.loads(path.read_text())
 
 
 DEFAULT_MODEL_PATH = asset_path("tiny_model")   # the shipped tiny model (a checkpoint folder)

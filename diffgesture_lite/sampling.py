@@ -229,7 +229,7 @@ class SamplingConfig:
         if entry.deterministic:
             return f"{sampler}{guidance}"
         s = self.strategy.name if isinstance(self.strategy, NoiseStrategy) else self.strategy
-        uses = type(self.strategy).uses if isinstance(self.strategy, NoiseStrategy) else STRATEGIES[s].uses
+        uses = (self.strategy if isinstance(self.strategy, NoiseStrategy) else STRATEGIES[s]).uses
         ramp = check_ramp(self.ramp)[0]
         if "ramp" in uses and ramp != AUTHORS_RAMP:
             s = f"{s} ({ramp})"
