@@ -8,13 +8,17 @@ folder, and takes nothing but ``conf.py`` from ``docs/``.
 
 The builder is Sphinx with myst-nb (execution, figures, animations) and the furo theme
 (navigation); its whole configuration is ``docs/conf.py`` and the pages beside it (landing page,
-paper-to-code map, results, benchmarks, the explorer app), which include sections of the README.
+paper-to-code map, notation, results, benchmarks, the explorer app), some of which include
+sections of the README.
 This module only lays out the sources and runs ``sphinx-build``:
 
-* :func:`stage` copies ``docs/*.md``, every notebook of ``notebooks/``, the README and the demo GIF
-  into a staging folder, and writes two small Markdown snippets the landing page includes: the
-  README's course table with each notebook name linked to its page (``_course.md``) and the first
-  cell of notebook 00, the paper on one page (``_overview.md``);
+* :func:`stage` copies ``docs/*.md``, their figures (``docs/figures/``), every notebook of
+  ``notebooks/``, the README and the demo GIF into a staging folder, and writes two small Markdown
+  snippets the landing page includes: the README's course table with each notebook name linked to
+  its page (``_course.md``) and the first cell of notebook 00, the paper on one page
+  (``_overview.md``). A notebook links to a page as the code host resolves it from ``notebooks/``
+  (``[notation](../docs/notation.md)``); on the site the pages sit beside the notebooks, so the
+  staged copy's links are made relative to them (:func:`site_links`);
 * :func:`build_site` runs ``python -m sphinx -W --keep-going -j JOBS -c docs`` on it into ``site/``.
   Every notebook is executed (a failing cell fails the build, ``-W`` turns a broken include or
   link into an error too), its kernel with one intra-op thread per job and matplotlib's inline
@@ -42,11 +46,12 @@ from pathlib import Path
 from diffgesture_lite.checkpoint import check_output_file
 
 __all__ = ["SiteError", "SiteSources", "find_sources", "select_notebooks", "course_table", "overview",
-           "stage", "failure_summary", "build_site", "build_parser", "main"]
+           "site_links", "stage", "failure_summary", "build_site", "build_parser", "main"]
 
 NOTEBOOK_GLOB = "[0-9][0-9]_*.ipynb"
 _TABLE = re.compile(r"<!-- notebooks:start -->\n(.*?)<!-- notebooks:end -->", re.S)
 _BUILT_MARK = ".buildinfo"     # Sphinx writes it into every HTML output folder
+_DOCS_LINK = re.compile(r"\]\(\.\./docs/")   # a Markdown link from notebooks/ to a page: ](../docs/
 
 
 class SiteError(Exception):
@@ -136,6 +141,13 @@ def overview(notebook: Path) -> str:
     return "\n".join(lines).strip() + "\n"
 
 
+def site_links(notebook_text: str) -> str:
+    """A notebook's links to the pages of ``docs/`` (``](../docs/notation.md``, as the code host
+    resolves them from ``notebooks/``) made relative to the site's source folder, where the pages
+    and their ``figures/`` sit beside the notebooks (``](notation.md``)."""
+    return _DOCS_LINK.sub("](", notebook_text)
+
+
 def stage(sources: SiteSources, dest: Path, notebooks: list[Path]) -> list[str]:
     """Lay out the Sphinx source folder ``dest`` (emptied first); returns the notebooks' names
     that are staged but not built (for ``exclude_patterns``)."""
@@ -144,9 +156,16 @@ def stage(sources: SiteSources, dest: Path, notebooks: list[Path]) -> list[str]:
     dest.mkdir(parents=True)
     for page in sorted(sources.docs.glob("*.md")):
         shutil.copy2(page, dest / page.name)
+    figures = sources.docs / "figures"
+    if figures.is_dir():                                  # the pages' pictures (docs/notation.md's)
+        shutil.copytree(figures, dest / "figures")
     every = sources.all_notebooks()
     for nb in every:
-        shutil.copy2(nb, dest / nb.name)
+        text = nb.read_text(encoding="utf-8")
+        if site_links(text) == text:
+            shutil.copy2(nb, dest / nb.name)
+        else:
+            (dest / nb.name).write_text(site_links(text), encoding="utf-8")
     shutil.copy2(sources.readme, dest / "README.md")
     gif = sources.root / "assets" / "demo.gif"
     if gif.is_file():                                     # the README's picture

@@ -24,7 +24,9 @@ exclude_patterns = ["_*.md", "README.md", "**/.ipynb_checkpoints",
                     *filter(None, os.environ.get("DGL_SITE_EXCLUDE", "").split(os.pathsep))]
 
 # -- MyST and notebook execution -----------------------------------------------------------------
-myst_enable_extensions = ["dollarmath", "amsmath"]
+# html_image: a page's <img ... width="960"> (docs/notation.md's figure) is an image of the site,
+# linked to its full size, and shows on the code host as it is
+myst_enable_extensions = ["dollarmath", "amsmath", "html_image"]
 myst_heading_anchors = 3
 nb_execution_mode = "force"            # always run: the site shows what the code does today
 nb_execution_in_temp = False           # run beside the other notebooks (notebook 00 looks for them)

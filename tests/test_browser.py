@@ -93,14 +93,14 @@ def _load(driver, url: str) -> None:
 def test_site_has_a_page_per_notebook(site):
     pages = {p.stem for p in site.glob("[0-9][0-9]_*.html")}
     assert pages == {nb.stem for nb in NOTEBOOKS}, "build every notebook: python docs/build.py"
-    for extra in ("index", "paper", "paper_to_code", "results", "benchmarks", "explorer_app", "search"):
+    for extra in ("index", "paper", "paper_to_code", "notation", "results", "benchmarks", "explorer_app", "search"):
         assert (site / f"{extra}.html").is_file(), extra
 
 
 def test_site_pages_render_their_figures(site, driver, base):
     mode = "file" if base.startswith("file:") else "http"
     counts = {}
-    for name in ["index"] + [nb.stem for nb in NOTEBOOKS]:
+    for name in ["index"] + [nb.stem for nb in NOTEBOOKS] + ["notation", "paper_to_code"]:
         _load(driver, urllib.parse.urljoin(base, f"{name}.html"))
         imgs = driver.execute_script(_IMAGES_JS)
         broken = [i for i in imgs if not (i["complete"] and i["w"] > 0 and i["h"] > 0)]
@@ -123,6 +123,7 @@ def test_site_pages_render_their_figures(site, driver, base):
                                   "if (i) i.scrollIntoView({block: 'center', behavior: 'instant'});")
             driver.save_screenshot(str(OUT / f"site_{name}.png"))
     assert counts["index"] >= 1                                          # the README's demo GIF
+    assert counts["notation"] >= 1 and counts["paper_to_code"] >= 1      # the figure of the whole model
     for nb in NOTEBOOKS:
         if _uses_matplotlib(nb):
             assert counts[nb.stem] >= 1, f"{nb.stem} draws figures but its page shows none"
@@ -154,7 +155,8 @@ def _target_exists(url: str, base: str) -> tuple[bool, str]:
 
 
 def test_site_navigation_links_resolve(site, driver, base):
-    pages = ["index"] + [nb.stem for nb in NOTEBOOKS] + ["paper", "paper_to_code", "results", "benchmarks", "explorer_app"]
+    pages = ["index"] + [nb.stem for nb in NOTEBOOKS] + ["paper", "paper_to_code", "notation", "results", "benchmarks",
+                                                         "explorer_app"]
     checked, bad = set(), []
     for name in pages:
         _load(driver, urllib.parse.urljoin(base, f"{name}.html"))

@@ -69,15 +69,30 @@ def test_stage_lays_out_every_notebook_and_excludes_the_unselected(sources, tmp_
     assert set(excluded) == set(staged) - {"00_overview.ipynb", "07_sampling_explorer.ipynb"}
     for page in ("conf.py",):
         assert not (dest / page).exists()                                 # the configuration stays in docs/
-    for page in ("index.md", "paper_to_code.md", "results.md", "benchmarks.md", "explorer_app.md",
-                 "README.md", "_course.md", "_overview.md", "assets/demo.gif"):
+    for page in ("index.md", "paper_to_code.md", "notation.md", "results.md", "benchmarks.md", "explorer_app.md",
+                 "README.md", "_course.md", "_overview.md", "assets/demo.gif", "figures/diffgesture_model.svg"):
         assert (dest / page).is_file(), page
+    # a notebook's link to a page (../docs/notation.md from notebooks/) points beside it on the site
+    linking = [nb.name for nb in sources.all_notebooks() if "](../docs/" in nb.read_text(encoding="utf-8")]
+    assert linking, "no notebook links to a page of docs/: the rewriting is not exercised"
+    for nb in sources.all_notebooks():
+        staged_text = (dest / nb.name).read_text(encoding="utf-8")
+        assert staged_text == S.site_links(nb.read_text(encoding="utf-8")) and "](../docs/" not in staged_text, nb.name
     assert not (dest / "stale").exists()
     # every README section a page includes is there (a renamed heading would fail the build)
     readme = sources.readme.read_text()
     for page in dest.glob("*.md"):
         for marker in __import__("re").findall(r':(?:start-after|end-before): "(.*)"', page.read_text()):
             assert marker in readme, f"{page.name} includes from {marker!r}, which README.md lacks"
+
+
+def test_site_links_point_from_notebooks_to_the_pages_beside_them():
+    cell = ("Symbols: [the notation page](../docs/notation.md), [its figure](../docs/notation.md#the-whole-model), "
+            "![the model](../docs/figures/diffgesture_model.svg), `docs/paper.md`, [a notebook](05_stabilizer.ipynb)")
+    assert S.site_links(cell) == ("Symbols: [the notation page](notation.md), [its figure](notation.md#the-whole-model), "
+                                  "![the model](figures/diffgesture_model.svg), `docs/paper.md`, [a notebook](05_stabilizer.ipynb)")
+    assert S.site_links("see ../docs/paper.md and [x](https://example.org/../docs/a.md)") == \
+        "see ../docs/paper.md and [x](https://example.org/../docs/a.md)"      # only a link's own target
 
 
 def test_build_refuses_to_replace_a_folder_it_did_not_build(tmp_path):
