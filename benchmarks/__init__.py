@@ -85,6 +85,9 @@ REGISTRY: dict[str, Benchmark] = {
                                   "experiment", "minutes", quick=False),
     "longseq_parallel": Benchmark("a 60 s talk in parallel windows against window after window: speed and seams",
                                   "experiment", "minutes"),
+    "student": Benchmark("notebook 10's model (preset student, RECIPES['student']) from three seeds against its "
+                         "targets: jerk, BC own - other, FGD, training time", "experiment", "tens of minutes",
+                         quick=False),
     "candidates": Benchmark("the checkpoints considered for the shipped model, gathered from their files (--add)",
                             "experiment", "seconds"),
     "targets": Benchmark("the shipped model against its targets, from the committed results", "readme", "seconds"),

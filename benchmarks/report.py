@@ -27,6 +27,8 @@ COURSE = {
     "07_sampling_explorer.ipynb": "a widget to explore strategy, t0, guidance, sampler, seed and audio",
     "08_ablations.ipynb": "Tables 2 and 3 of the supplementary at tiny scale",
     "09_taming_the_tiny_model.ipynb": "beyond the paper: where the tremble comes from, the course's training recipe and its ablation",
+    "10_the_model_that_works.ipynb": "the course's recipe written by hand and equal to `train()`, a model of your own "
+                                     "in minutes, three models side by side as motion",
 }
 
 _OPS = {"<": lambda v, b: v < b, "<=": lambda v, b: v <= b, ">": lambda v, b: v > b, ">=": lambda v, b: v >= b}

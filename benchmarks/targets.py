@@ -77,10 +77,10 @@ def rows() -> list[tuple[str, str, float | None, bool | None, str]]:
         add("wall time to train the shipped model, 2 cores (min)", "<=", 45, mins,
             f"steps x the median course step ({ts['measurements']['course_steps_per_second']:.2f} steps/s)",
             fmt="{:.1f}")
-    assets = DEFAULT_MODEL_PATH.parent               # the package's assets/: both models and the FGD auto-encoder
+    assets = DEFAULT_MODEL_PATH.parent               # the package's assets/: the three models and the FGD auto-encoder
     size = sum(f.stat().st_size for f in assets.rglob("*") if f.is_file())
     add("shipped files: the package's assets/ (MB)", "<=", 5, size / 1e6,
-        "the model, the paper-recipe model, the FGD auto-encoder")
+        "the model, the paper-recipe model, the student model, the FGD auto-encoder")
     return out
 
 

@@ -156,6 +156,8 @@ def _save_npz(path: Path, dirs, skeleton) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
+# train's defaults where the recipe has none: the budget, and the authors' peak lr
+DEFAULT_TRAIN_STEPS, DEFAULT_LR = 6000, 5e-4
 # what train writes into --out, all checked before the run
 _TRAIN_FILES = ("model.safetensors", "model.json", "train_state.safetensors", "train_state.json", "history.json")
 
@@ -187,11 +189,13 @@ def cmd_train(args) -> dict:
     if state is not None:   # before the data are built
         _user_input("--resume", state.check_config, cfg)
     recipe = args.recipe or default_recipe(cfg)
-    train_steps = args.train_steps or (state.train_steps if state is not None else 6000)
     settings = dict(RECIPES[recipe])
+    # a recipe may carry its own budget and peak lr (student); the options replace them
+    recipe_steps = settings.pop("train_steps", DEFAULT_TRAIN_STEPS)
+    train_steps = args.train_steps or (state.train_steps if state is not None else recipe_steps)
     if args.ema_decay is not None:
         settings["ema_decay"] = args.ema_decay
-    settings["lr"] = args.lr
+    settings["lr"] = args.lr if args.lr is not None else settings.get("lr", DEFAULT_LR)
     rank, world, device = _user_input("--device", init_distributed, args.device)   # torchrun: join its group
     torch.manual_seed(args.seed)
     tr = SyntheticCoSpeech("train", cfg.skeleton, seed=args.data_seed, n_talks=args.talks, voice=args.voice)
@@ -518,21 +522,21 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train a model on the synthetic talks")
     t.add_argument("--preset", default="tiny", choices=sorted(PRESETS))
     t.add_argument("--recipe", default=None, choices=RECIPES,
-                   help="training recipe (default: course for a preset with the course's model recipe, the "
-                        "tiny one; paper otherwise)")
+                   help="training recipe (default: the preset's own, student for student; course for a preset "
+                        "with the course's model recipe, the tiny one; paper otherwise)")
     t.add_argument("--talks", type=_positive(int, 1000), default=None,
                    help="training talks, up to 1000 (default: the split's 48)")
     t.add_argument("--ema-decay", type=float, default=None,
                    help="average the weights for sampling with this decay (default: the recipe's, 0 = off)")
-    t.add_argument("--lr", type=_positive(float, 1.0), default=5e-4,
-                   help="Adam's peak learning rate, up to 1 (default 5e-4, the authors'); the recipe's warm-up and "
-                        "decay scale it")
+    t.add_argument("--lr", type=_positive(float, 1.0), default=None,
+                   help="Adam's peak learning rate, up to 1 (default: the recipe's, else 5e-4, the authors'); the "
+                        "recipe's warm-up and decay scale it")
     t.add_argument("--voice", default="plain", choices=VOICES,
                    help="training talks' voice: plain (the test split's) or varied (a voice drawn per talk)")
     t.add_argument("--out", required=True, help="checkpoint folder to write")
     t.add_argument("--train-steps", "--steps", dest="train_steps", type=_positive(int), default=None,
-                   help="training steps, the length of the lr schedule (default 6000; with --resume the run's own; "
-                        "--steps is its old name)")
+                   help="training steps, the length of the lr schedule (default: the recipe's, else 6000; with "
+                        "--resume the run's own; --steps is its old name)")
     t.add_argument("--stop-at", type=_positive(int), default=None,
                    help="end after this step, the lr schedule unchanged (continue later with --resume)")
     t.add_argument("--resume", default=None, metavar="DIR",

@@ -249,11 +249,16 @@ PRESETS: dict[str, ModelConfig] = {
     "tiny": ModelConfig(**_TINY, **COURSE_RECIPE),
     # the tiny network trained with the paper's recipe, for the comparison of notebook 09
     "tiny_paper": ModelConfig(**(_TINY | {"name": "tiny_paper"})),
+    # the model a student trains in notebook 10 with train.RECIPES["student"]: the course's network
+    # and model-side recipe, the second differences weighted more (at a budget of minutes the
+    # frame-to-frame error is what is left; benchmarks/student.py measures the result)
+    "student": ModelConfig(**(_TINY | {"name": "student"}), **(COURSE_RECIPE | {"acceleration_loss": 4.0})),
 }
 
 
 def preset(name: str, **overrides) -> ModelConfig:
-    """A named configuration: ``"ted_gesture"``, ``"ted_expressive"``, ``"tiny"`` or ``"tiny_paper"``.
+    """A named configuration: ``"ted_gesture"``, ``"ted_expressive"``, ``"tiny"``, ``"tiny_paper"`` or
+    ``"student"``.
 
     ``tiny`` departs from the paper's network in exactly these ways, all to train on a laptop CPU
     in minutes:
@@ -264,7 +269,10 @@ def preset(name: str, **overrides) -> ModelConfig:
 
     and from the paper's training recipe by :data:`COURSE_RECIPE` (x0-prediction, a sinusoidal
     embedding of t, per-dimension standardisation, a velocity loss). ``tiny_paper`` is the same
-    network with the paper's recipe. Everything else is the paper's: the Table 1 audio encoder
+    network with the paper's recipe. ``student`` is the ``tiny`` model with its acceleration loss
+    weighted four times, trained with ``train.RECIPES["student"]`` (notebook 10: the recipe at a
+    budget of minutes). Everything
+    else is the paper's: the Table 1 audio encoder
     unchanged, 27-D TED Gesture poses, 34 frames with 4 seed poses, 500 diffusion steps with linear
     betas 1e-4..0.02, null-context probability 0.1 and guidance 1.15. Keyword ``overrides``
     replace fields (e.g. ``backbone="gru"``).

@@ -3,7 +3,8 @@ repository's committed results.
 
 The package ships what a student's code loads: the trained tiny model (``assets/tiny_model/``:
 ``model.safetensors``, ``model.json``, ``history.json``), the same network trained with the
-paper's recipe (``assets/tiny_paper_model/``, for the lessons of notebooks 05 and 09) and the FGD
+paper's recipe (``assets/tiny_paper_model/``, for the lessons of notebooks 05 and 09), the model of
+notebook 10's recipe at its budget of minutes (``assets/student_model/``) and the FGD
 pose auto-encoder (``assets/pose_ae.safetensors`` / ``.json``), so a wheel or a non-editable
 install carries them and ``diffgesture-lite demo`` runs from any directory.
 
@@ -22,7 +23,7 @@ from importlib.resources import files
 from pathlib import Path
 
 __all__ = ["package_path", "asset_path", "repo_path", "results_path", "benchmark_module", "DEFAULT_MODEL_PATH", "DEFAULT_AE_PATH",
-           "PAPER_RECIPE_MODEL_PATH"]
+           "PAPER_RECIPE_MODEL_PATH", "STUDENT_MODEL_PATH"]
 
 
 def package_path(*parts: str) -> Path:
@@ -82,3 +83,4 @@ def benchmark_module(name: str):
 DEFAULT_MODEL_PATH = asset_path("tiny_model")   # the shipped tiny model (a checkpoint folder)
 DEFAULT_AE_PATH = asset_path("pose_ae")         # the FGD auto-encoder (path stem of .safetensors/.json)
 PAPER_RECIPE_MODEL_PATH = asset_path("tiny_paper_model")  # the tiny network with the paper's recipe (notebook 05)
+STUDENT_MODEL_PATH = asset_path("student_model")  # preset student with RECIPES["student"], its whole budget (notebook 10)

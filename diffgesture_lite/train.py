@@ -66,6 +66,12 @@ __all__ = ["train", "validation_loss", "make_optimizer", "lr_factor", "RECIPES",
 RECIPES: Registry = Registry("training recipe", {
     "paper": dict(warmup_steps=0, final_lr_ratio=1.0, ema_decay=0.0, t_per_clip=1, augment=False),
     "course": dict(warmup_steps=200, final_lr_ratio=0.05, ema_decay=0.0, t_per_clip=4, augment=True),
+    # the course's recipe at a budget of minutes on 2 cores (notebook 10; chosen and measured by
+    # benchmarks/student.py): a higher peak lr, the EMA, no augmentation (it is for speech the model
+    # never heard, and costs fit on the synthetic split), and its own budget and peak lr, so that
+    # ``train(model, ds, **RECIPES["student"])`` is the whole run
+    "student": dict(warmup_steps=200, final_lr_ratio=0.05, ema_decay=0.999, t_per_clip=4, augment=False,
+                    lr=2e-3, train_steps=2000),
 })
 AMP_MODES = ("bf16",)
 # old keyword of train() -> its name now, so that a renamed keyword gets a helpful error
@@ -73,9 +79,12 @@ RENAMED = {"steps": "train_steps"}
 
 
 def default_recipe(cfg) -> str:
-    """The training recipe that goes with the ModelConfig ``cfg``: ``"course"`` when it carries
+    """The training recipe that goes with the ModelConfig ``cfg``: the recipe of the config's name
+    if there is one (``preset("student")`` -> ``"student"``), else ``"course"`` when it carries
     the course's model-side recipe (every field of config.COURSE_RECIPE, as the ``tiny`` preset
     does), ``"paper"`` otherwise."""
+    if cfg.name in RECIPES:   # a preset with a recipe of its own name (student)
+        return cfg.name
     return "course" if all(getattr(cfg, k) == v for k, v in COURSE_RECIPE.items()) else "paper"
 
 

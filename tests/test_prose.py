@@ -84,7 +84,7 @@ def _settings() -> set[float]:
     out |= _numbers_in(COURSE_RECIPE)
     out |= _numbers_in([p.default for p in inspect.signature(train).parameters.values()
                         if p.default is not inspect.Parameter.empty])
-    for name in ("tiny_model", "tiny_paper_model"):
+    for name in ("tiny_model", "tiny_paper_model", "student_model"):
         info = json.loads(resources.asset_path(name, "model.json").read_text())["info"]
         out |= _numbers_in(info.get("train_settings", {}))
         out |= _numbers_in([float(tok) for tok in re.findall(r"(?<=\s)-?\d[\d.e-]*(?=\s|$)",

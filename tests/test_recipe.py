@@ -24,9 +24,9 @@ def test_the_recipe_registry_and_the_default_recipe_of_a_config():
     from diffgesture_lite.checks import Registry
     from diffgesture_lite.config import PRESETS
 
-    assert isinstance(RECIPES, Registry) and list(RECIPES) == ["paper", "course"]
+    assert isinstance(RECIPES, Registry) and list(RECIPES) == ["paper", "course", "student"]
     for name, cfg in PRESETS.items():     # the course's training loop goes with its model recipe
-        assert default_recipe(cfg) == ("course" if name == "tiny" else "paper"), name
+        assert default_recipe(cfg) == {"tiny": "course", "student": "student"}.get(name, "paper"), name
         assert default_recipe(cfg.replace(backbone="gru")) == default_recipe(cfg)
     assert default_recipe(preset("tiny", standardize=False)) == "paper"      # half the course's recipe is not it
 
