@@ -35,6 +35,7 @@ from diffgesture_lite.model import DiffGesture
 from diffgesture_lite.sampling import SamplingConfig
 from diffgesture_lite.train import RECIPES, train
 
+from .report import _machine_line
 from .runner import RESULTS as RESULTS_DIR
 from .runner import block_from
 from .timing import machine_info
@@ -110,6 +111,9 @@ def table(results: dict) -> str:
         verdict = ("met" if m["met_every_seed"] else "met on the mean, **missed** by a seed") if m["met_mean"] \
             else "**missed**"
         lines.append(f"| {words} | {op} {bound:g} | {m['mean']:.{d}f}{se} | {each} | {verdict} |")
+    if "machine" in results:   # the training times are this machine's
+        lines += ["", f"Trained and timed one run at a time on {_machine_line(results['machine'])}, "
+                      f"{results['runs'][0]['threads']} torch threads."]
     return "\n".join(lines)
 
 
