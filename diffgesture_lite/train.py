@@ -9,7 +9,8 @@ version. The model trains where it is: move it to a GPU first (``model.to("cuda"
 follow it.
 
 :data:`RECIPES` is the registry of training recipes (name -> :func:`train`'s settings; the
-command line's ``--recipe`` choices), and :func:`default_recipe` the one that goes with a model
+command line's ``--recipe`` choices; a recipe may also fix its peak ``lr`` and its budget,
+``train_steps``, as ``"student"`` does), and :func:`default_recipe` the one that goes with a model
 config. The course's recipe for the tiny model adds, beyond the paper, each switchable:
 
 * ``warmup_steps`` of linear lr warm-up, then a cosine decay to ``final_lr_ratio`` x lr;
