@@ -35,7 +35,7 @@ from diffgesture_lite.model import DiffGesture
 from diffgesture_lite.sampling import SamplingConfig
 from diffgesture_lite.train import RECIPES, train
 
-from .report import _machine_line
+from .report import _OPS, _machine_line
 from .runner import RESULTS as RESULTS_DIR
 from .runner import block_from
 from .timing import machine_info
@@ -53,7 +53,6 @@ TARGETS: dict[str, tuple[str, float, str]] = {
     "fgd": ("<=", 3.0, "FGD"),
     "train_seconds": ("<=", 300.0, "training seconds on 2 cores"),
 }
-_OPS = {"<=": lambda v, b: v <= b, ">=": lambda v, b: v >= b}
 
 
 def met(measure: str, value: float) -> bool:
@@ -158,9 +157,11 @@ def run(opts) -> dict:
 
 
 def _result(runs: list[dict], recipe: dict, test_windows: int, machine: dict, complete: bool) -> dict:
-    return {"machine": machine, "load_average_end": machine_info()["load_average"], "recipe": recipe, "config": preset("student").to_dict(), "test_windows": test_windows,
-            "sampler": EVAL_SAMPLING.describe(preset("student").diffusion_steps), "targets": TARGETS,
-            "runs": runs, "summary": summarise(runs), "torch": torch.__version__, "complete": complete}
+    cfg = preset("student")
+    return {"machine": machine, "load_average_end": machine_info()["load_average"], "recipe": recipe,
+            "config": cfg.to_dict(), "test_windows": test_windows, "sampler": EVAL_SAMPLING.describe(cfg.diffusion_steps),
+            "targets": TARGETS, "runs": runs, "summary": summarise(runs), "torch": torch.__version__,
+            "complete": complete}
 
 
 def summary(results: dict) -> str:

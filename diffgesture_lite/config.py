@@ -271,9 +271,7 @@ def preset(name: str, **overrides) -> ModelConfig:
     embedding of t, per-dimension standardisation, a velocity loss). ``tiny_paper`` is the same
     network with the paper's recipe. ``student`` is the ``tiny`` model with its acceleration loss
     weighted four times, trained with ``train.RECIPES["student"]`` (notebook 10: the recipe at a
-    budget of minutes). Everything
-    else is the paper's: the Table 1 audio encoder
-    unchanged, 27-D TED Gesture poses, 34 frames with 4 seed poses, 500 diffusion steps with linear
+    budget of minutes). Everything else is the paper's: the Table 1 audio encoder unchanged, 27-D TED Gesture poses, 34 frames with 4 seed poses, 500 diffusion steps with linear
     betas 1e-4..0.02, null-context probability 0.1 and guidance 1.15. Keyword ``overrides``
     replace fields (e.g. ``backbone="gru"``).
     """

@@ -68,8 +68,8 @@ RECIPES: Registry = Registry("training recipe", {
     "paper": dict(warmup_steps=0, final_lr_ratio=1.0, ema_decay=0.0, t_per_clip=1, augment=False),
     "course": dict(warmup_steps=200, final_lr_ratio=0.05, ema_decay=0.0, t_per_clip=4, augment=True),
     # the course's recipe at a budget of minutes on 2 cores (notebook 10; chosen and measured by
-    # benchmarks/student.py): a higher peak lr, the EMA, no augmentation (it is for speech the model
-    # never heard, and costs fit on the synthetic split), and its own budget and peak lr, so that
+    # benchmarks/student.py): the EMA, no augmentation (it is for speech the model never heard, and
+    # costs fit on the synthetic split), and a peak lr and budget of its own, so that
     # ``train(model, ds, **RECIPES["student"])`` is the whole run
     "student": dict(warmup_steps=200, final_lr_ratio=0.05, ema_decay=0.999, t_per_clip=4, augment=False,
                     lr=2e-3, train_steps=2000),

@@ -45,3 +45,12 @@ def tiny50():
     torch.manual_seed(0)
     model = DiffGesture(preset("tiny", diffusion_steps=50))
     return model.eval()
+
+
+@pytest.fixture
+def small_talks(monkeypatch):
+    """Train on one synthetic talk per split (the commands' splits, smaller)."""
+    from diffgesture_lite import data
+
+    real = data.SyntheticCoSpeech
+    monkeypatch.setattr(data, "SyntheticCoSpeech", lambda split, *a, **kw: real(split, *a, **(kw | {"n_talks": 1})))

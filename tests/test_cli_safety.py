@@ -120,13 +120,6 @@ def no_training(monkeypatch):
 
 
 @pytest.fixture
-def small_talks(monkeypatch):
-    """Train on one synthetic talk per split (the commands' splits, smaller)."""
-    real = data.SyntheticCoSpeech
-    monkeypatch.setattr(data, "SyntheticCoSpeech", lambda split, *a, **kw: real(split, *a, **(kw | {"n_talks": 1})))
-
-
-@pytest.fixture
 def unwritable(tmp_path) -> Path:
     """A folder no file can be made in: read-only by its mode, or (as root, whom modes do not stop)
     one of the kernel's own."""

@@ -6,19 +6,11 @@ import json
 import pytest
 
 from benchmarks import student as bench
-from diffgesture_lite import data
 from diffgesture_lite.__main__ import DEFAULT_LR, main
 from diffgesture_lite.checkpoint import load_model
 from diffgesture_lite.config import COURSE_RECIPE, preset
 from diffgesture_lite.resources import STUDENT_MODEL_PATH
 from diffgesture_lite.train import RECIPES, default_recipe, train
-
-
-@pytest.fixture
-def small_talks(monkeypatch):
-    """Train on one synthetic talk per split."""
-    real = data.SyntheticCoSpeech
-    monkeypatch.setattr(data, "SyntheticCoSpeech", lambda split, *a, **kw: real(split, *a, **(kw | {"n_talks": 1})))
 
 
 def test_the_student_preset_is_the_course_model_and_its_recipe_is_a_whole_run():
